@@ -1,0 +1,213 @@
+//! The `rockdem` command line: a thin layer over the `rockdem` library that reads
+//! configurations, shows progress, and writes result files.
+
+mod bench;
+mod output;
+mod progress;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use rockdem::params::{parse_set, ParamError, Params};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Exit code for bad input: configuration, arguments, files.
+pub const EXIT_BAD_INPUT: u8 = 2;
+/// Exit code for a simulation that failed (unstable, did not settle, empty sample).
+pub const EXIT_RUN_FAILED: u8 = 3;
+/// Exit code after an interruption.
+pub const EXIT_INTERRUPTED: u8 = 130;
+
+#[derive(Parser)]
+#[command(name = "rockdem", version, about = "Bonded-particle (DEM) model of rock: virtual compression tests and calibration", long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// Options shared by every command that runs a simulation.
+#[derive(clap::Args, Clone, Debug)]
+pub struct RunArgs {
+    /// TOML configuration file (missing keys take their defaults; see `rockdem config`)
+    #[arg(long, value_name = "FILE.toml")]
+    config: Option<PathBuf>,
+    /// Override one key: section.key=value (a TOML value; a bare word is a string)
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    sets: Vec<String>,
+    /// Random seed of the packing (same as --set sample.seed=N)
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Worker threads (default: all cores); results do not depend on it
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run one unconfined compression test (default: the paper's Table 1)
+    Ucs {
+        #[command(flatten)]
+        run: RunArgs,
+        /// Output directory
+        #[arg(long, default_value = "ucs-out")]
+        out: PathBuf,
+    },
+    /// Print the complete default configuration as commented TOML
+    Config,
+    /// Measure the speed of the engine (ns per particle-step)
+    Bench {
+        /// Print one JSON object instead of a table
+        #[arg(long)]
+        json: bool,
+        /// Threads for the large case (default: all cores)
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Particles of the large case
+        #[arg(long, default_value_t = 102_400)]
+        large: usize,
+        /// Loading steps measured per case
+        #[arg(long, default_value_t = 2000)]
+        steps: u64,
+    },
+}
+
+/// An error that carries the exit code it ends the program with.
+#[derive(Debug)]
+pub struct Failure {
+    pub code: u8,
+    pub message: String,
+}
+
+impl Failure {
+    pub fn bad_input(message: impl Into<String>) -> Self {
+        Failure {
+            code: EXIT_BAD_INPUT,
+            message: message.into(),
+        }
+    }
+}
+
+impl From<ParamError> for Failure {
+    fn from(e: ParamError) -> Self {
+        Failure::bad_input(e.to_string())
+    }
+}
+
+impl From<rockdem::run::RunError> for Failure {
+    fn from(e: rockdem::run::RunError) -> Self {
+        let code = match e {
+            rockdem::run::RunError::Cancelled { .. } => EXIT_INTERRUPTED,
+            _ => EXIT_RUN_FAILED,
+        };
+        Failure {
+            code,
+            message: e.to_string(),
+        }
+    }
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(e: anyhow::Error) -> Self {
+        Failure {
+            code: 1,
+            message: format!("{e:#}"),
+        }
+    }
+}
+
+/// Reads the configuration file (if any) and applies `--set` and `--seed`.
+pub fn resolve_params(run: &RunArgs) -> Result<Params, Failure> {
+    let text = match &run.config {
+        Some(path) => std::fs::read_to_string(path).map_err(|e| {
+            Failure::bad_input(format!(
+                "cannot read configuration file {}: {e}",
+                path.display()
+            ))
+        })?,
+        None => String::new(),
+    };
+    let mut sets = Vec::new();
+    for s in &run.sets {
+        sets.push(parse_set(s)?);
+    }
+    if let Some(seed) = run.seed {
+        if seed > i64::MAX as u64 {
+            return Err(Failure::bad_input(format!(
+                "--seed = {seed}: must be an integer in [0, 2^63)"
+            )));
+        }
+        sets.push(("sample.seed".to_string(), toml::Value::Integer(seed as i64)));
+    }
+    let p = Params::from_toml(&text, &sets).map_err(|e| match (&run.config, e) {
+        (Some(path), ParamError::Syntax(msg)) => Failure::bad_input(format!(
+            "{}: configuration is not valid TOML: {msg}",
+            path.display()
+        )),
+        (_, e) => e.into(),
+    })?;
+    Ok(p)
+}
+
+/// Sets the size of the global thread pool.
+pub fn init_threads(threads: Option<usize>) -> Result<usize, Failure> {
+    let n = match threads {
+        Some(0) => return Err(Failure::bad_input("--threads = 0: must be at least 1")),
+        Some(n) => n,
+        None => std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1),
+    };
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build_global()
+        .map_err(|e| Failure::bad_input(format!("cannot start {n} threads: {e}")))?;
+    Ok(n)
+}
+
+fn run_ucs(run: &RunArgs, out: &Path) -> Result<(), Failure> {
+    let params = resolve_params(run)?;
+    let threads = init_threads(run.threads)?;
+    // Fail on an unwritable output path before any work is done.
+    let staging = output::Staging::new(out)?;
+    let started = std::time::Instant::now();
+    let mut obs = progress::Bars::new();
+    let result = rockdem::ucs::run(&params, &mut obs);
+    obs.finish();
+    let result = match result {
+        Ok(r) => r,
+        Err(e) => {
+            staging.abandon();
+            return Err(e.into());
+        }
+    };
+    let wall = started.elapsed().as_secs_f64();
+    let summary = output::summary(&params, &result, wall, threads);
+    output::write_ucs(&staging, &params, &result, &summary)?;
+    staging.commit()?;
+    output::print_summary(&summary, out);
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match cli.command {
+        Command::Ucs { run, out } => run_ucs(&run, &out),
+        Command::Config => {
+            print!("{}", Params::commented_default());
+            Ok(())
+        }
+        Command::Bench {
+            json,
+            threads,
+            large,
+            steps,
+        } => bench::run(json, threads, large, steps),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            eprintln!("rockdem: error: {}", f.message);
+            ExitCode::from(f.code)
+        }
+    }
+}

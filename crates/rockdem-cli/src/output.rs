@@ -1,0 +1,414 @@
+//! Result files: written into a staging directory and moved into place only when
+//! complete, so a failed or interrupted run never leaves a half-written directory.
+
+use crate::Failure;
+use rockdem::params::Params;
+use rockdem::ucs::UcsResult;
+use serde_json::{json, Value};
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// A directory being filled; `commit` moves it to its final name.
+pub struct Staging {
+    pub dir: PathBuf,
+    target: PathBuf,
+}
+
+impl Staging {
+    /// Creates `.NAME.partial-PID` beside `target`; fails (bad input) if the parent
+    /// cannot be written or `target` is an existing file.
+    pub fn new(target: &Path) -> Result<Staging, Failure> {
+        if target.exists() && !target.is_dir() {
+            return Err(Failure::bad_input(format!(
+                "output path {} exists and is not a directory",
+                target.display()
+            )));
+        }
+        let name = target
+            .file_name()
+            .ok_or_else(|| {
+                Failure::bad_input(format!("output path {} has no name", target.display()))
+            })?
+            .to_string_lossy()
+            .to_string();
+        let parent = match target.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        fs::create_dir_all(&parent).map_err(|e| {
+            Failure::bad_input(format!(
+                "output path {}: cannot create {}: {e}",
+                target.display(),
+                parent.display()
+            ))
+        })?;
+        let dir = parent.join(format!(".{name}.partial-{}", std::process::id()));
+        let _ = fs::remove_dir_all(&dir);
+        fs::create_dir(&dir).map_err(|e| {
+            Failure::bad_input(format!(
+                "output path {} cannot be written: {e}",
+                target.display()
+            ))
+        })?;
+        Ok(Staging {
+            dir,
+            target: target.to_path_buf(),
+        })
+    }
+
+    /// Writes one file into the staging directory.
+    pub fn write(&self, name: &str, bytes: &[u8]) -> Result<(), Failure> {
+        let path = self.dir.join(name);
+        let mut f = fs::File::create(&path).map_err(|e| io_fail(&path, e))?;
+        f.write_all(bytes).map_err(|e| io_fail(&path, e))?;
+        f.sync_all().map_err(|e| io_fail(&path, e))?;
+        Ok(())
+    }
+
+    /// Replaces `target` by the staged directory.
+    pub fn commit(self) -> Result<(), Failure> {
+        let old = self.target.with_file_name(format!(
+            ".{}.old-{}",
+            self.target
+                .file_name()
+                .unwrap_or_default()
+                .to_string_lossy(),
+            std::process::id()
+        ));
+        let had_old = self.target.exists();
+        if had_old {
+            fs::rename(&self.target, &old).map_err(|e| io_fail(&self.target, e))?;
+        }
+        if let Err(e) = fs::rename(&self.dir, &self.target) {
+            if had_old {
+                let _ = fs::rename(&old, &self.target);
+            }
+            return Err(io_fail(&self.target, e));
+        }
+        if had_old {
+            let _ = fs::remove_dir_all(&old);
+        }
+        Ok(())
+    }
+
+    /// Removes the staging directory; `target` stays as it was.
+    pub fn abandon(self) {
+        let _ = fs::remove_dir_all(&self.dir);
+    }
+}
+
+fn io_fail(path: &Path, e: std::io::Error) -> Failure {
+    let _ = path;
+    Failure {
+        code: 1,
+        message: format!("cannot write {}: {e}", path.display()),
+    }
+}
+
+/// FNV-1a 64-bit hash of the resolved configuration text, in hex: a short,
+/// stable fingerprint recorded beside the full configuration.
+pub fn config_hash(params: &Params) -> String {
+    let mut h: u64 = 0xcbf29ce484222325;
+    for b in params.to_toml().bytes() {
+        h ^= b as u64;
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    format!("{h:016x}")
+}
+
+/// The provenance line every CSV file starts with.
+fn provenance(params: &Params) -> String {
+    format!(
+        "# rockdem {}; seed {}; config {} (full configuration in config.toml)\n",
+        rockdem::VERSION,
+        params.sample.seed,
+        config_hash(params)
+    )
+}
+
+/// `summary.json`: the figures of the run and what made them.
+pub fn summary(params: &Params, r: &UcsResult, wall_seconds: f64, threads: usize) -> Value {
+    let a = &r.paper.analysis;
+    let pa = &r.platen.analysis;
+    let last = r.curve.last().copied().unwrap_or_default();
+    let mut missing: Vec<String> = a
+        .missing
+        .iter()
+        .map(|m| format!("paper stress: {m}"))
+        .collect();
+    missing.extend(pa.missing.iter().map(|m| format!("platen stress: {m}")));
+    if r.paper.poisson_ratio.is_none() {
+        missing.push("poisson_ratio: no E window or no lateral strain".into());
+    }
+    json!({
+        "youngs_modulus_pa": a.youngs_modulus_pa,
+        "e_t50_pa": a.e_t50_pa,
+        "e_sec50_pa": a.e_sec50_pa,
+        "ucs_pa": a.ucs_pa,
+        "ucs_increment_pa": a.ucs_increment_pa,
+        "initial_stress_pa": a.initial_stress_pa,
+        "peak_strain": a.peak_strain,
+        "toe_strain": pa.toe_strain,
+        "poisson_ratio": r.paper.poisson_ratio,
+        "youngs_modulus_mid_pa": r.mid_youngs_modulus_pa,
+        "platen_youngs_modulus_pa": pa.youngs_modulus_pa,
+        "platen_e_t50_pa": pa.e_t50_pa,
+        "platen_e_sec50_pa": pa.e_sec50_pa,
+        "platen_ucs_pa": pa.ucs_pa,
+        "platen_peak_strain": pa.peak_strain,
+        "particles": r.prep.particles,
+        "floaters_removed": r.prep.floaters_removed,
+        "bonds_initial": r.prep.bonds_initial,
+        "bonds_broken_tensile": last.bonds_broken_tensile,
+        "bonds_broken_shear": last.bonds_broken_shear,
+        "coordination": r.prep.coordination,
+        "packing_fraction": r.prep.packing_fraction,
+        "sample_height_m": r.prep.y_max_m,
+        "sample_width_m": r.prep.width_m,
+        "deposition_steps": r.prep.deposition_steps,
+        "release_steps": r.prep.release_steps,
+        "steps": r.steps,
+        "stop_reason": r.stop_reason,
+        "dt_s": r.dt_s,
+        "wall_seconds": wall_seconds,
+        "threads": threads,
+        "seed": params.sample.seed,
+        "version": rockdem::VERSION,
+        "config_hash": config_hash(params),
+        "missing": missing,
+        "config": serde_json::to_value(params).expect("params serialize"),
+    })
+}
+
+fn curve_csv(params: &Params, r: &UcsResult) -> Result<Vec<u8>, Failure> {
+    let mut out = provenance(params).into_bytes();
+    {
+        let mut w = csv::Writer::from_writer(&mut out);
+        w.write_record([
+            "step",
+            "time_s",
+            "displacement_m",
+            "strain",
+            "stress_yy_pa",
+            "stress_xx_pa",
+            "stress_xy_pa",
+            "platen_stress_pa",
+            "top_force_n",
+            "bottom_force_n",
+            "bonds_intact",
+            "bonds_broken_tensile",
+            "bonds_broken_shear",
+            "kinetic_energy_j",
+            "x_min_m",
+            "x_max_m",
+            "axial_strain_mid",
+            "lateral_strain_mid",
+        ])
+        .map_err(csv_fail)?;
+        for c in &r.curve {
+            w.write_record(&[
+                c.step.to_string(),
+                fmt(c.time_s),
+                fmt(c.displacement_m),
+                fmt(c.strain),
+                fmt(c.stress_yy_pa),
+                fmt(c.stress_xx_pa),
+                fmt(c.stress_xy_pa),
+                fmt(c.platen_stress_pa),
+                fmt(c.top_force_n),
+                fmt(c.bottom_force_n),
+                c.bonds_intact.to_string(),
+                c.bonds_broken_tensile.to_string(),
+                c.bonds_broken_shear.to_string(),
+                fmt(c.kinetic_energy_j),
+                fmt(c.x_min_m),
+                fmt(c.x_max_m),
+                fmt(c.axial_strain_mid),
+                fmt(c.lateral_strain_mid),
+            ])
+            .map_err(csv_fail)?;
+        }
+        w.flush().map_err(|e| csv_fail(e.into()))?;
+    }
+    Ok(out)
+}
+
+fn breaks_csv(params: &Params, r: &UcsResult) -> Result<Vec<u8>, Failure> {
+    let mut out = provenance(params).into_bytes();
+    {
+        let mut w = csv::Writer::from_writer(&mut out);
+        w.write_record(["step", "time_s", "strain", "x_m", "y_m", "mode", "i", "j"])
+            .map_err(csv_fail)?;
+        for b in &r.breaks {
+            let e = &b.event;
+            w.write_record(&[
+                e.step.to_string(),
+                fmt(e.time_s),
+                fmt(b.strain),
+                fmt(e.x_m),
+                fmt(e.y_m),
+                e.mode.name().to_string(),
+                e.i.to_string(),
+                e.j.to_string(),
+            ])
+            .map_err(csv_fail)?;
+        }
+        w.flush().map_err(|e| csv_fail(e.into()))?;
+    }
+    Ok(out)
+}
+
+fn particles_csv(params: &Params, r: &UcsResult) -> Result<Vec<u8>, Failure> {
+    let mut out = provenance(params).into_bytes();
+    {
+        let mut w = csv::Writer::from_writer(&mut out);
+        w.write_record([
+            "id",
+            "x_m",
+            "y_m",
+            "radius_m",
+            "vx_m_s",
+            "vy_m_s",
+            "fx_n",
+            "fy_n",
+            "omega_rad_s",
+            "bonds",
+        ])
+        .map_err(csv_fail)?;
+        for (k, s) in r.final_state.iter().enumerate() {
+            w.write_record(&[
+                k.to_string(),
+                fmt(s.x_m),
+                fmt(s.y_m),
+                fmt(s.radius_m),
+                fmt(s.vx_m_s),
+                fmt(s.vy_m_s),
+                fmt(s.fx_n),
+                fmt(s.fy_n),
+                fmt(s.omega_rad_s),
+                s.bonds.to_string(),
+            ])
+            .map_err(csv_fail)?;
+        }
+        w.flush().map_err(|e| csv_fail(e.into()))?;
+    }
+    Ok(out)
+}
+
+fn fmt(v: f64) -> String {
+    format!("{v:e}")
+}
+
+fn csv_fail(e: csv::Error) -> Failure {
+    Failure {
+        code: 1,
+        message: format!("cannot write CSV: {e}"),
+    }
+}
+
+/// The resolved configuration with a provenance header.
+pub fn config_toml(params: &Params) -> String {
+    format!(
+        "# Full resolved configuration of this run: rockdem {}, seed {}, config hash {}.\n\
+         # `rockdem ucs --config config.toml` reruns it.\n{}",
+        rockdem::VERSION,
+        params.sample.seed,
+        config_hash(params),
+        params.to_toml()
+    )
+}
+
+/// Writes every file of a compression test into the staging directory.
+pub fn write_ucs(
+    st: &Staging,
+    params: &Params,
+    r: &UcsResult,
+    summary: &Value,
+) -> Result<(), Failure> {
+    let text = serde_json::to_string_pretty(summary).expect("summary serializes");
+    st.write("summary.json", text.as_bytes())?;
+    st.write("curve.csv", &curve_csv(params, r)?)?;
+    st.write("breaks.csv", &breaks_csv(params, r)?)?;
+    st.write("particles_final.csv", &particles_csv(params, r)?)?;
+    st.write("config.toml", config_toml(params).as_bytes())?;
+    Ok(())
+}
+
+fn gpa(v: &Value) -> String {
+    v.as_f64()
+        .map(|x| format!("{:.1} GPa", x / 1e9))
+        .unwrap_or_else(|| "n/a".into())
+}
+
+fn mpa(v: &Value) -> String {
+    v.as_f64()
+        .map(|x| format!("{:.1} MPa", x / 1e6))
+        .unwrap_or_else(|| "n/a".into())
+}
+
+fn pct(v: &Value) -> String {
+    v.as_f64()
+        .map(|x| format!("{:.3} %", 100.0 * x))
+        .unwrap_or_else(|| "n/a".into())
+}
+
+/// The short human summary printed at the end of `rockdem ucs`.
+pub fn print_summary(s: &Value, out: &Path) {
+    println!(
+        "rockdem {} — unconfined compression test",
+        s["version"].as_str().unwrap_or("")
+    );
+    println!(
+        "  sample      {} discs, {} bonds, packing {:.3}, {:.0} x {:.0} m",
+        s["particles"],
+        s["bonds_initial"],
+        s["packing_fraction"].as_f64().unwrap_or(f64::NAN),
+        s["sample_width_m"].as_f64().unwrap_or(f64::NAN),
+        s["sample_height_m"].as_f64().unwrap_or(f64::NAN)
+    );
+    println!("                          paper stress   platen stress");
+    println!(
+        "  E (20-60 %)             {:>12}   {:>13}",
+        gpa(&s["youngs_modulus_pa"]),
+        gpa(&s["platen_youngs_modulus_pa"])
+    );
+    println!(
+        "  E_t50                   {:>12}   {:>13}",
+        gpa(&s["e_t50_pa"]),
+        gpa(&s["platen_e_t50_pa"])
+    );
+    println!(
+        "  E_sec50                 {:>12}   {:>13}",
+        gpa(&s["e_sec50_pa"]),
+        gpa(&s["platen_e_sec50_pa"])
+    );
+    println!(
+        "  UCS                     {:>12}   {:>13}",
+        mpa(&s["ucs_pa"]),
+        mpa(&s["platen_ucs_pa"])
+    );
+    println!(
+        "  peak strain             {:>12}   {:>13}",
+        pct(&s["peak_strain"]),
+        pct(&s["platen_peak_strain"])
+    );
+    println!(
+        "  Poisson's ratio {}   E from mid-sample strain {}   toe strain {}",
+        s["poisson_ratio"]
+            .as_f64()
+            .map(|v| format!("{v:.3}"))
+            .unwrap_or_else(|| "n/a".into()),
+        gpa(&s["youngs_modulus_mid_pa"]),
+        pct(&s["toe_strain"])
+    );
+    println!(
+        "  bonds broken {} tensile, {} shear;  {} loading steps of {:.3e} s;  wall {:.1} s",
+        s["bonds_broken_tensile"],
+        s["bonds_broken_shear"],
+        s["steps"],
+        s["dt_s"].as_f64().unwrap_or(f64::NAN),
+        s["wall_seconds"].as_f64().unwrap_or(f64::NAN)
+    );
+    println!("  results in {}/", out.display());
+}

@@ -1,0 +1,22 @@
+//! rockdem: a bonded discrete element model of rock (Chepelenkova & Lisitsa, 2022).
+//!
+//! The data flows one way:
+//! [`params::Params`] → [`sample`] (generate, deposit, bond, release) →
+//! [`engine::Engine`] (the step) → [`ucs`] (the compression test) → [`analysis`]
+//! (E, UCS, nu from the curve). No module here prints, plots or parses arguments:
+//! that is the CLI's job.
+
+pub mod analysis;
+pub mod contact;
+pub mod engine;
+pub mod neighbors;
+pub mod params;
+pub mod particles;
+pub mod run;
+pub mod sample;
+pub mod stress;
+pub mod ucs;
+pub mod walls;
+
+/// The library version, recorded in every result.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

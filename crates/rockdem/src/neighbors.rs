@@ -1,0 +1,299 @@
+//! The pair table and the neighbour search that fills it.
+//!
+//! The table holds every pair `i < j` whose gap is below `d_crit + skin`, sorted by
+//! `(i, j)`, with its state (bond intact, tangential displacement `xi`). It is rebuilt
+//! from a cell grid only when some disc has moved more than half the skin since the last
+//! rebuild, so between rebuilds no pair can come into contact unseen. The state is
+//! carried across a rebuild by merging the two sorted lists. Each particle also gets its
+//! list of pairs (CSR), so that forces are gathered per particle in a fixed order:
+//! the sums do not depend on the number of threads.
+
+use crate::particles::Particles;
+
+/// The flat pair table.
+#[derive(Debug, Clone, Default)]
+pub struct Contacts {
+    pub i: Vec<u32>,
+    pub j: Vec<u32>,
+    /// Bond intact.
+    pub bonded: Vec<bool>,
+    /// Tangential spring displacement, m.
+    pub xi: Vec<f64>,
+    /// Force on i (global frame) of the last step, N; the force on j is its negative.
+    pub fx: Vec<f64>,
+    pub fy: Vec<f64>,
+    /// Torques on i and j of the last step, N m (zero without rotation).
+    pub torque_i: Vec<f64>,
+    pub torque_j: Vec<f64>,
+    /// Break of the last step: 0 none, 1 tensile, 2 shear.
+    pub broke: Vec<u8>,
+    /// Per-particle pair lists: the entries of particle p are
+    /// `adj[adj_start[p]..adj_start[p + 1]]`, each `2 c + side` with side 0 when p is
+    /// the pair's i and 1 when it is j.
+    pub adj_start: Vec<u32>,
+    pub adj: Vec<u32>,
+}
+
+impl Contacts {
+    /// Number of pairs in the table.
+    pub fn len(&self) -> usize {
+        self.i.len()
+    }
+
+    /// True when the table is empty.
+    pub fn is_empty(&self) -> bool {
+        self.i.is_empty()
+    }
+
+    /// Number of intact bonds.
+    pub fn bonds(&self) -> usize {
+        self.bonded.iter().filter(|&&b| b).count()
+    }
+}
+
+/// Cell grid and the reference positions of the last rebuild.
+#[derive(Debug, Clone, Default)]
+pub struct NeighborSearch {
+    /// Verlet skin, m.
+    pub skin: f64,
+    /// Largest gap at which a pair is kept besides the skin (d_crit), m.
+    pub reach: f64,
+    x_ref: Vec<f64>,
+    y_ref: Vec<f64>,
+    cell_start: Vec<u32>,
+    cell_items: Vec<u32>,
+    cell_of: Vec<u32>,
+    scratch: Vec<u32>,
+    /// How many rebuilds so far.
+    pub rebuilds: u64,
+}
+
+impl NeighborSearch {
+    /// A search with skin `skin` (m) keeping pairs with gaps up to `reach + skin`.
+    pub fn new(skin: f64, reach: f64) -> Self {
+        NeighborSearch {
+            skin,
+            reach,
+            ..Default::default()
+        }
+    }
+
+    /// Squared displacement that triggers a rebuild: (skin / 2)^2.
+    pub fn trigger_sq(&self) -> f64 {
+        0.25 * self.skin * self.skin
+    }
+
+    /// Reference positions of the last rebuild.
+    pub fn reference(&self) -> (&[f64], &[f64]) {
+        (&self.x_ref, &self.y_ref)
+    }
+
+    /// Rebuilds the pair table from the current positions, keeping the state of pairs
+    /// that stay in it. Pairs that leave it are open and unbonded (their gap exceeds
+    /// `reach`), so nothing is lost.
+    pub fn rebuild(&mut self, p: &Particles, c: &mut Contacts) {
+        let n = p.len();
+        self.rebuilds += 1;
+        self.x_ref.clear();
+        self.x_ref.extend_from_slice(&p.x);
+        self.y_ref.clear();
+        self.y_ref.extend_from_slice(&p.y);
+        let mut new = Contacts::default();
+        if n == 0 {
+            *c = new;
+            return;
+        }
+        let a_max = p.radius.iter().cloned().fold(0.0, f64::max);
+        let cutoff = 2.0 * a_max + self.reach + self.skin;
+        let (mut xmin, mut xmax, mut ymin, mut ymax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for k in 0..n {
+            xmin = xmin.min(p.x[k]);
+            xmax = xmax.max(p.x[k]);
+            ymin = ymin.min(p.y[k]);
+            ymax = ymax.max(p.y[k]);
+        }
+        // Cell size at least the cutoff; grown if a scattered sample would need too many cells.
+        let mut cell = cutoff;
+        let cells_for = |cell: f64| {
+            let nx = ((xmax - xmin) / cell).floor() as usize + 1;
+            let ny = ((ymax - ymin) / cell).floor() as usize + 1;
+            (nx, ny)
+        };
+        let (mut nx, mut ny) = cells_for(cell);
+        while (nx as f64) * (ny as f64) > 4.0 * n as f64 + 16.0 {
+            cell *= 2.0;
+            (nx, ny) = cells_for(cell);
+        }
+        let ncell = nx * ny;
+        self.cell_of.clear();
+        self.cell_of.extend((0..n).map(|k| {
+            let cx = ((p.x[k] - xmin) / cell) as usize;
+            let cy = ((p.y[k] - ymin) / cell) as usize;
+            (cy.min(ny - 1) * nx + cx.min(nx - 1)) as u32
+        }));
+        self.cell_start.clear();
+        self.cell_start.resize(ncell + 1, 0);
+        for &cc in &self.cell_of {
+            self.cell_start[cc as usize + 1] += 1;
+        }
+        for k in 0..ncell {
+            self.cell_start[k + 1] += self.cell_start[k];
+        }
+        self.cell_items.clear();
+        self.cell_items.resize(n, 0);
+        let mut fill = self.cell_start.clone();
+        for k in 0..n {
+            let cc = self.cell_of[k] as usize;
+            self.cell_items[fill[cc] as usize] = k as u32;
+            fill[cc] += 1;
+        }
+
+        let mut old = 0usize;
+        for i in 0..n {
+            let ci = self.cell_of[i] as usize;
+            let (cx, cy) = ((ci % nx) as isize, (ci / nx) as isize);
+            self.scratch.clear();
+            for dy in -1..=1isize {
+                let yy = cy + dy;
+                if yy < 0 || yy >= ny as isize {
+                    continue;
+                }
+                for dx in -1..=1isize {
+                    let xx = cx + dx;
+                    if xx < 0 || xx >= nx as isize {
+                        continue;
+                    }
+                    let cc = yy as usize * nx + xx as usize;
+                    for &jj in &self.cell_items
+                        [self.cell_start[cc] as usize..self.cell_start[cc + 1] as usize]
+                    {
+                        let j = jj as usize;
+                        if j <= i {
+                            continue;
+                        }
+                        let ddx = p.x[i] - p.x[j];
+                        let ddy = p.y[i] - p.y[j];
+                        let reach = p.radius[i] + p.radius[j] + self.reach + self.skin;
+                        if ddx * ddx + ddy * ddy < reach * reach {
+                            self.scratch.push(jj);
+                        }
+                    }
+                }
+            }
+            self.scratch.sort_unstable();
+            for &jj in &self.scratch {
+                // advance the old list to (i, jj), carrying the state of a matching pair
+                let key = ((i as u64) << 32) | jj as u64;
+                while old < c.len() && (((c.i[old] as u64) << 32) | c.j[old] as u64) < key {
+                    debug_assert!(!c.bonded[old], "a bonded pair left the neighbour list");
+                    old += 1;
+                }
+                let (bonded, xi) = if old < c.len() && c.i[old] as usize == i && c.j[old] == jj {
+                    (c.bonded[old], c.xi[old])
+                } else {
+                    (false, 0.0)
+                };
+                new.i.push(i as u32);
+                new.j.push(jj);
+                new.bonded.push(bonded);
+                new.xi.push(xi);
+            }
+        }
+        let m = new.i.len();
+        new.fx = vec![0.0; m];
+        new.fy = vec![0.0; m];
+        new.torque_i = vec![0.0; m];
+        new.torque_j = vec![0.0; m];
+        new.broke = vec![0; m];
+        build_adjacency(n, &mut new);
+        *c = new;
+    }
+}
+
+/// Fills the per-particle pair lists (CSR), each in increasing pair order.
+pub fn build_adjacency(n: usize, c: &mut Contacts) {
+    let mut start = vec![0u32; n + 1];
+    for k in 0..c.len() {
+        start[c.i[k] as usize + 1] += 1;
+        start[c.j[k] as usize + 1] += 1;
+    }
+    for k in 0..n {
+        start[k + 1] += start[k];
+    }
+    let mut fill = start.clone();
+    let mut adj = vec![0u32; 2 * c.len()];
+    for k in 0..c.len() {
+        let (i, j) = (c.i[k] as usize, c.j[k] as usize);
+        adj[fill[i] as usize] = 2 * k as u32;
+        fill[i] += 1;
+        adj[fill[j] as usize] = 2 * k as u32 + 1;
+        fill[j] += 1;
+    }
+    c.adj_start = start;
+    c.adj = adj;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::particles::{Disc, Particles};
+    use rand::{Rng, SeedableRng};
+
+    fn brute_force(p: &Particles, reach: f64) -> Vec<(u32, u32)> {
+        let mut v = vec![];
+        for i in 0..p.len() {
+            for j in i + 1..p.len() {
+                let d = ((p.x[i] - p.x[j]).powi(2) + (p.y[i] - p.y[j]).powi(2)).sqrt();
+                if d < p.radius[i] + p.radius[j] + reach {
+                    v.push((i as u32, j as u32));
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn grid_finds_exactly_the_brute_force_pairs_and_keeps_state() {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+        let discs: Vec<Disc> = (0..600)
+            .map(|_| Disc {
+                x: rng.gen_range(0.0..400.0),
+                y: rng.gen_range(0.0..300.0),
+                r: rng.gen_range(2.0..5.0),
+            })
+            .collect();
+        let mut p = Particles::from_discs(&discs, 1.0, 1.0);
+        let mut ns = NeighborSearch::new(0.5, 0.2);
+        let mut c = Contacts::default();
+        ns.rebuild(&p, &mut c);
+        let got: Vec<(u32, u32)> = c.i.iter().cloned().zip(c.j.iter().cloned()).collect();
+        assert_eq!(got, brute_force(&p, 0.7));
+        // mark some state, move a little, rebuild: state follows the pair
+        for k in (0..c.len()).step_by(3) {
+            c.bonded[k] = true;
+            c.xi[k] = k as f64;
+        }
+        let marked: Vec<(u32, u32, f64)> = (0..c.len())
+            .filter(|&k| c.bonded[k])
+            .map(|k| (c.i[k], c.j[k], c.xi[k]))
+            .collect();
+        for k in 0..p.len() {
+            p.x[k] += 0.01 * (k % 7) as f64;
+        }
+        ns.rebuild(&p, &mut c);
+        for (i, j, xi) in marked {
+            let k = (0..c.len()).find(|&k| c.i[k] == i && c.j[k] == j).unwrap();
+            assert!(c.bonded[k]);
+            assert_eq!(c.xi[k], xi);
+        }
+        // adjacency lists every pair twice, once per side
+        for q in 0..p.len() {
+            for &e in &c.adj[c.adj_start[q] as usize..c.adj_start[q + 1] as usize] {
+                let k = (e / 2) as usize;
+                let who = if e % 2 == 0 { c.i[k] } else { c.j[k] };
+                assert_eq!(who as usize, q);
+            }
+        }
+        assert_eq!(c.adj.len(), 2 * c.len());
+    }
+}

@@ -1,0 +1,114 @@
+//! Average stress (Potyondy & Cundall, as the paper writes it), platen stress, strain
+//! from particle displacements.
+
+use crate::engine::Engine;
+use crate::walls::WALLS;
+
+/// A symmetric 2D stress tensor, Pa, compression positive.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct Stress {
+    pub xx: f64,
+    pub yy: f64,
+    pub xy: f64,
+}
+
+/// The paper's average stress over the particles:
+/// `sigma_ij = -1 / (2 sum_p V_p) sum_p sum_{q in J(p)} (x_i^c f_j + x_j^c f_i)`,
+/// with `x^c` the contact point relative to the centre of p and J(p) every pair and
+/// wall that touches p. For a pair the two branch vectors add up to `-(r_i - r_j)`,
+/// so the pair term is `(r_i - r_j) sym F_i` whatever the contact point; for a wall
+/// contact the branch vector is `-(a - delta/2) n_w`.
+pub fn average_stress(e: &Engine) -> Stress {
+    let (p, c) = (&e.particles, &e.contacts);
+    let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+    for k in 0..c.len() {
+        let (fx, fy) = (c.fx[k], c.fy[k]);
+        if fx == 0.0 && fy == 0.0 {
+            continue;
+        }
+        let (i, j) = (c.i[k] as usize, c.j[k] as usize);
+        let (dx, dy) = (p.x[i] - p.x[j], p.y[i] - p.y[j]);
+        sxx += dx * fx;
+        syy += dy * fy;
+        sxy += 0.5 * (dx * fy + dy * fx);
+    }
+    let cfg = &e.config;
+    for (w, wall) in e.walls.iter().enumerate().filter(|(_, w)| w.active) {
+        let (tx, ty) = (-wall.ny, wall.nx);
+        for i in 0..p.len() {
+            let a = p.radius[i];
+            let delta = a - wall.distance(p.x[i], p.y[i]);
+            if delta <= 0.0 {
+                continue;
+            }
+            let f_n = cfg.k_wall * delta;
+            let f_t = if cfg.mu_wall > 0.0 {
+                -cfg.law.kt * e.wall_xi[i * WALLS + w]
+            } else {
+                0.0
+            };
+            let (fx, fy) = (f_n * wall.nx + f_t * tx, f_n * wall.ny + f_t * ty);
+            // branch vector b = -(a - delta/2) n_w; the term is -b sym f
+            let l = a - 0.5 * delta;
+            let (bx, by) = (l * wall.nx, l * wall.ny);
+            sxx += bx * fx;
+            syy += by * fy;
+            sxy += 0.5 * (bx * fy + by * fx);
+        }
+    }
+    let v = p.volume(cfg.thickness);
+    Stress {
+        xx: sxx / v,
+        yy: syy / v,
+        xy: sxy / v,
+    }
+}
+
+/// Homogeneous strain of a set of particles from their displacements: least-squares
+/// slopes of `u_x` against `x_0` and of `u_y` against `y_0`. Returns `(eps_xx, eps_yy)`,
+/// extension positive; None with fewer than 3 particles or no spread.
+pub fn affine_strain(
+    x0: &[f64],
+    y0: &[f64],
+    x: &[f64],
+    y: &[f64],
+    sel: &[u32],
+) -> Option<(f64, f64)> {
+    if sel.len() < 3 {
+        return None;
+    }
+    let slope = |r: &[f64], cur: &[f64]| {
+        let n = sel.len() as f64;
+        let mr = sel.iter().map(|&i| r[i as usize]).sum::<f64>() / n;
+        let mu = sel
+            .iter()
+            .map(|&i| cur[i as usize] - r[i as usize])
+            .sum::<f64>()
+            / n;
+        let (mut sxy, mut sxx) = (0.0, 0.0);
+        for &i in sel {
+            let i = i as usize;
+            let dr = r[i] - mr;
+            sxy += dr * (cur[i] - r[i] - mu);
+            sxx += dr * dr;
+        }
+        (sxx > 0.0).then(|| sxy / sxx)
+    };
+    Some((slope(x0, x)?, slope(y0, y)?))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn affine_strain_of_a_homogeneous_deformation() {
+        let x0: Vec<f64> = (0..50).map(|k| (k % 7) as f64 * 3.0).collect();
+        let y0: Vec<f64> = (0..50).map(|k| (k / 7) as f64 * 2.5).collect();
+        let x: Vec<f64> = x0.iter().map(|v| v * (1.0 + 2e-3) + 0.3).collect();
+        let y: Vec<f64> = y0.iter().map(|v| v * (1.0 - 5e-3) - 1.0).collect();
+        let sel: Vec<u32> = (0..50).collect();
+        let (exx, eyy) = affine_strain(&x0, &y0, &x, &y, &sel).unwrap();
+        assert!((exx - 2e-3).abs() < 1e-12);
+        assert!((eyy + 5e-3).abs() < 1e-12);
+    }
+}

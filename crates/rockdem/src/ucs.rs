@@ -1,0 +1,258 @@
+//! The unconfined (uniaxial) compression test (SPEC section 6) and its recorder.
+//!
+//! The bottom platen stays at y = 0, the top platen moves down at constant velocity
+//! from the sample's highest point `y_max`, the sides are free and gravity stays on.
+//! Every `record_interval` steps one [`CurvePoint`] is recorded; the test stops when
+//! the smoothed stress has dropped below a fraction of its peak (judged at least a
+//! minimum strain past the peak), or at the maximum strain.
+
+use crate::analysis::{
+    analyse_curve, poisson_ratio, CurveAnalysis, EWindow, StopMonitor, StopReason, StopRule,
+};
+use crate::contact::BreakMode;
+use crate::engine::BreakEvent;
+use crate::params::Params;
+use crate::run::{check_health, Control, Observer, Progress, RunError, Stage};
+use crate::sample::{PrepReport, Sample};
+use crate::stress::{affine_strain, average_stress};
+use crate::walls::WallId;
+
+/// One recorded point of the test.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct CurvePoint {
+    pub step: u64,
+    pub time_s: f64,
+    /// Platen displacement `y_max - y_top`, m.
+    pub displacement_m: f64,
+    /// Axial strain `displacement / y_max`, compression positive.
+    pub strain: f64,
+    /// The paper's average stress (particle volume), Pa, compression positive.
+    pub stress_yy_pa: f64,
+    pub stress_xx_pa: f64,
+    pub stress_xy_pa: f64,
+    /// Top platen force over the sample's width at release and the thickness, Pa.
+    pub platen_stress_pa: f64,
+    /// Forces the particles exert on the platens (top pushed up, bottom pushed down), N.
+    pub top_force_n: f64,
+    pub bottom_force_n: f64,
+    pub bonds_intact: usize,
+    pub bonds_broken_tensile: usize,
+    pub bonds_broken_shear: usize,
+    pub kinetic_energy_j: f64,
+    /// Lateral extent of the sample, `min(x - a)` and `max(x + a)`, m.
+    pub x_min_m: f64,
+    pub x_max_m: f64,
+    /// Homogeneous strains of the middle third of the sample from particle
+    /// displacements: axial (compression positive) and lateral (extension positive).
+    pub axial_strain_mid: f64,
+    pub lateral_strain_mid: f64,
+}
+
+/// A break with the strain at which it happened.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct BreakRecord {
+    #[serde(flatten)]
+    pub event: BreakEvent,
+    pub strain: f64,
+}
+
+/// Macro properties from one stress measure.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Properties {
+    pub analysis: CurveAnalysis,
+    /// Poisson's ratio from the middle part over the E window.
+    pub poisson_ratio: Option<f64>,
+}
+
+/// Everything a compression test produced.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct UcsResult {
+    pub prep: PrepReport,
+    pub curve: Vec<CurvePoint>,
+    pub breaks: Vec<BreakRecord>,
+    pub stop_reason: StopReason,
+    /// Loading steps.
+    pub steps: u64,
+    pub dt_s: f64,
+    /// From the paper's average stress (the default, comparable with the paper).
+    pub paper: Properties,
+    /// From the platen stress.
+    pub platen: Properties,
+    /// Young's modulus from the paper's stress against the axial strain of the
+    /// middle third (a strain gauge on the specimen: free of the platen toe), Pa.
+    pub mid_youngs_modulus_pa: Option<f64>,
+    /// The particles at the end of the test.
+    pub final_state: Vec<ParticleState>,
+}
+
+/// One particle at the end of a test.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ParticleState {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub radius_m: f64,
+    pub vx_m_s: f64,
+    pub vy_m_s: f64,
+    pub fx_n: f64,
+    pub fy_n: f64,
+    pub omega_rad_s: f64,
+    /// Intact bonds.
+    pub bonds: u32,
+}
+
+fn final_state(e: &crate::engine::Engine) -> Vec<ParticleState> {
+    let p = &e.particles;
+    let bonds = e.bonds_per_particle();
+    (0..p.len())
+        .map(|i| ParticleState {
+            x_m: p.x[i],
+            y_m: p.y[i],
+            radius_m: p.radius[i],
+            vx_m_s: p.vx[i],
+            vy_m_s: p.vy[i],
+            fx_n: p.fx[i],
+            fy_n: p.fy[i],
+            omega_rad_s: p.omega[i],
+            bonds: bonds[i],
+        })
+        .collect()
+}
+
+fn properties(
+    curve: &[CurvePoint],
+    stress: impl Fn(&CurvePoint) -> f64,
+    window: EWindow,
+) -> Properties {
+    let strain: Vec<f64> = curve.iter().map(|c| c.strain).collect();
+    let s: Vec<f64> = curve.iter().map(stress).collect();
+    let analysis = analyse_curve(&strain, &s, window);
+    let poisson = analysis.e_window_indices.and_then(|range| {
+        let ax: Vec<f64> = curve.iter().map(|c| c.axial_strain_mid).collect();
+        let lat: Vec<f64> = curve.iter().map(|c| c.lateral_strain_mid).collect();
+        poisson_ratio(&ax, &lat, range)
+    });
+    Properties {
+        analysis,
+        poisson_ratio: poisson,
+    }
+}
+
+/// Runs the compression test on a prepared sample.
+pub fn run_ucs(
+    p: &Params,
+    mut sample: Sample,
+    obs: &mut dyn Observer,
+) -> Result<UcsResult, RunError> {
+    let e = &mut sample.engine;
+    let prep = sample.report.clone();
+    let y_max = prep.y_max_m;
+    let width = prep.width_m;
+    let t = p.sample.thickness;
+    let lp = &p.loading;
+    e.wall_mut(WallId::Top).normal_velocity = lp.platen_velocity;
+    let x0 = e.particles.x.clone();
+    let y0 = e.particles.y.clone();
+    let mid: Vec<u32> = (0..e.particles.len())
+        .filter(|&i| y0[i] >= y_max / 3.0 && y0[i] <= 2.0 * y_max / 3.0)
+        .map(|i| i as u32)
+        .collect();
+    let rule = StopRule {
+        drop_fraction: lp.stop_drop_fraction,
+        min_strain_past_peak: lp.stop_min_strain_past_peak,
+        max_strain: lp.max_strain,
+        smoothing_points: lp.smoothing_points,
+    };
+    let mut monitor = StopMonitor::new(rule);
+    let start_step = e.step;
+    let bonds0 = prep.bonds_initial;
+    let (mut tensile, mut shear) = (0usize, 0usize);
+    let mut breaks = Vec::new();
+    let mut curve = Vec::new();
+    let max_steps = (lp.max_strain * y_max / lp.platen_velocity / e.config.dt).ceil() as u64
+        + lp.record_interval;
+    // record the initial state, then every record_interval steps
+    let stop_reason = loop {
+        let steps = e.step - start_step;
+        let disp = y_max - e.wall(WallId::Top).position();
+        let strain = disp / y_max;
+        for b in e.take_breaks() {
+            match b.mode {
+                BreakMode::Tensile => tensile += 1,
+                BreakMode::Shear => shear += 1,
+            }
+            breaks.push(BreakRecord { event: b, strain });
+        }
+        let s = average_stress(e);
+        let (x_lo, x_hi) = e.particles.x_extent();
+        let (exx, eyy) =
+            affine_strain(&x0, &y0, &e.particles.x, &e.particles.y, &mid).unwrap_or((0.0, 0.0));
+        let top = e.wall(WallId::Top).fy;
+        let point = CurvePoint {
+            step: steps,
+            time_s: steps as f64 * e.config.dt,
+            displacement_m: disp,
+            strain,
+            stress_yy_pa: s.yy,
+            stress_xx_pa: s.xx,
+            stress_xy_pa: s.xy,
+            platen_stress_pa: top / (width * t),
+            top_force_n: top,
+            bottom_force_n: -e.wall(WallId::Bottom).fy,
+            bonds_intact: bonds0 - tensile - shear,
+            bonds_broken_tensile: tensile,
+            bonds_broken_shear: shear,
+            kinetic_energy_j: e.stats.kinetic_energy,
+            x_min_m: x_lo,
+            x_max_m: x_hi,
+            axial_strain_mid: -eyy,
+            lateral_strain_mid: exx,
+        };
+        curve.push(point);
+        let pr = Progress {
+            stage: Stage::Load,
+            step: steps,
+            max_steps,
+            force_ratio: e.stats.force_ratio,
+            strain,
+            stress_pa: s.yy,
+            fraction: (strain / lp.max_strain).clamp(0.0, 1.0),
+        };
+        if obs.progress(&pr) == Control::Stop {
+            return Err(RunError::Cancelled {
+                stage: Stage::Load,
+                step: steps,
+            });
+        }
+        if let Some(reason) = monitor.push(strain, s.yy) {
+            break reason;
+        }
+        e.run(lp.record_interval);
+        check_health(e, Stage::Load, e.step - start_step)?;
+    };
+    let window = EWindow {
+        lo: p.analysis.e_window_lo,
+        hi: p.analysis.e_window_hi,
+    };
+    let mid_strain: Vec<f64> = curve.iter().map(|c| c.axial_strain_mid).collect();
+    let stress: Vec<f64> = curve.iter().map(|c| c.stress_yy_pa).collect();
+    let mid = analyse_curve(&mid_strain, &stress, window);
+    Ok(UcsResult {
+        mid_youngs_modulus_pa: mid.youngs_modulus_pa,
+        final_state: final_state(e),
+        paper: properties(&curve, |c| c.stress_yy_pa, window),
+        platen: properties(&curve, |c| c.platen_stress_pa, window),
+        prep,
+        curve,
+        breaks,
+        stop_reason,
+        steps: e.step - start_step,
+        dt_s: e.config.dt,
+    })
+}
+
+/// Prepares the sample from the parameters (deposit or lattice) and runs the test.
+pub fn run(p: &Params, obs: &mut dyn Observer) -> Result<UcsResult, RunError> {
+    let (discs, dep_steps) = crate::sample::packing_discs(p, obs)?;
+    let sample = crate::sample::prepare(p, &discs, dep_steps, obs)?;
+    run_ucs(p, sample, obs)
+}
