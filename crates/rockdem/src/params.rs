@@ -176,7 +176,7 @@ impl Default for DepositionParams {
     fn default() -> Self {
         DepositionParams {
             damping_model: DampingModel::Viscous,
-            gamma: 1.0,
+            gamma: 0.5,
             mu: 0.0,
             force_ratio_tolerance: 1e-3,
             weight_tolerance: 0.01,

@@ -1,0 +1,4 @@
+#[test]
+fn placeholder() {
+    let _ = env!("CARGO_BIN_EXE_rockdem");
+}

@@ -1,0 +1,35 @@
+//! Quasi-static check: one packing, the compression test at several platen velocities.
+use rockdem::params::Params;
+use rockdem::run::Silent;
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let (vels, sets): (Vec<&String>, Vec<&String>) = args.iter().partition(|a| !a.contains('='));
+    let sets: Vec<_> = sets
+        .iter()
+        .map(|a| rockdem::params::parse_set(a).unwrap())
+        .collect();
+    let p = Params::from_toml("", &sets).unwrap();
+    let t = std::time::Instant::now();
+    let (discs, dep) = rockdem::sample::packing_discs(&p, &mut Silent).unwrap();
+    let s = rockdem::sample::prepare(&p, &discs, dep, &mut Silent).unwrap();
+    println!(
+        "deposit {dep} steps, release {} steps, {} discs, {} bonds, packing {:.3}, {:?}",
+        s.report.release_steps,
+        s.report.particles,
+        s.report.bonds_initial,
+        s.report.packing_fraction,
+        t.elapsed()
+    );
+    for v in vels {
+        let mut q = p.clone();
+        q.loading.platen_velocity = v.parse().unwrap();
+        let t = std::time::Instant::now();
+        let r = rockdem::ucs::run_ucs(&q, s.clone(), &mut Silent).unwrap();
+        let a = &r.paper.analysis;
+        let b = &r.platen.analysis;
+        let last = r.curve.last().unwrap();
+        println!("v {v}: UCS {:.1} MPa at {:.3} %, E {:.1} GPa, Et50 {:.1}, E_mid {:.1} GPa | platen UCS {:.1} E {:.1} | nu {:?} | breaks {} t {} s | steps {} {:?}",
+            a.ucs_pa.unwrap_or(0.0)/1e6, 100.0*a.peak_strain.unwrap_or(0.0), a.youngs_modulus_pa.unwrap_or(0.0)/1e9, a.e_t50_pa.unwrap_or(0.0)/1e9, r.mid_youngs_modulus_pa.unwrap_or(0.0)/1e9,
+            b.ucs_pa.unwrap_or(0.0)/1e6, b.youngs_modulus_pa.unwrap_or(0.0)/1e9, r.paper.poisson_ratio, last.bonds_broken_tensile, last.bonds_broken_shear, r.steps, t.elapsed());
+    }
+}

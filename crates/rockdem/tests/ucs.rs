@@ -1,0 +1,131 @@
+//! The compression protocol: recording, stopping, failure diagnosis.
+
+use rockdem::analysis::StopReason;
+use rockdem::params::{Params, SampleKind};
+use rockdem::run::{RunError, Silent, Stage};
+
+fn small() -> Params {
+    let mut p = Params::default();
+    p.sample.particles = 300;
+    p.sample.width = 300.0;
+    p.sample.height = 600.0;
+    p.loading.platen_velocity = 1.0;
+    p
+}
+
+#[test]
+fn test_runs_past_the_peak_and_stops_on_the_stress_drop() {
+    let p = small();
+    let r = rockdem::ucs::run(&p, &mut Silent).unwrap();
+    assert_eq!(r.stop_reason, StopReason::StressDrop);
+    let a = &r.paper.analysis;
+    let peak = a.ucs_pa.unwrap();
+    let last = r.curve.last().unwrap();
+    // stopped after the peak, with the stress well below it
+    assert!(last.strain > a.peak_strain.unwrap() + p.loading.stop_min_strain_past_peak);
+    assert!(last.stress_yy_pa < peak);
+    // strain is the platen displacement over the initial height, increasing
+    for w in r.curve.windows(2) {
+        assert!(w[1].strain > w[0].strain);
+        assert!((w[1].strain - w[1].displacement_m / r.prep.y_max_m).abs() < 1e-15);
+    }
+    // break counters agree with the break log, and bonds are conserved
+    let t = r
+        .breaks
+        .iter()
+        .filter(|b| b.event.mode == rockdem::contact::BreakMode::Tensile)
+        .count();
+    assert_eq!(last.bonds_broken_tensile, t);
+    assert_eq!(last.bonds_broken_shear, r.breaks.len() - t);
+    assert_eq!(last.bonds_intact + r.breaks.len(), r.prep.bonds_initial);
+    // breaks happen inside the sample
+    for b in &r.breaks {
+        assert!(b.event.y_m > 0.0 && b.event.y_m < r.prep.y_max_m);
+    }
+    // the paper's stress exceeds the platen stress (it divides by the particles' volume)
+    assert!(a.ucs_pa.unwrap() > r.platen.analysis.ucs_pa.unwrap());
+    assert!(a.youngs_modulus_pa.unwrap() > 0.0);
+    // no NaN anywhere in the record
+    for c in &r.curve {
+        for v in [
+            c.stress_yy_pa,
+            c.stress_xx_pa,
+            c.platen_stress_pa,
+            c.kinetic_energy_j,
+        ] {
+            assert!(v.is_finite());
+        }
+    }
+}
+
+#[test]
+fn initial_stress_is_the_self_weight() {
+    // At rest under gravity the paper's average stress is g sum(m y) / sum V
+    // (virial theorem with no platen force): check the first recorded point.
+    let p = small();
+    let (discs, steps) = rockdem::sample::packing_discs(&p, &mut Silent).unwrap();
+    let s = rockdem::sample::prepare(&p, &discs, steps, &mut Silent).unwrap();
+    let mut e = s.engine;
+    // the release ends at a force ratio of 1e-3; come closer to rest for a sharp check
+    for _ in 0..1000 {
+        e.run(200);
+        if e.stats.force_ratio < 1e-6 {
+            break;
+        }
+    }
+    assert!(e.stats.force_ratio < 1e-5);
+    assert_eq!(
+        e.wall(rockdem::walls::WallId::Top).fy,
+        0.0,
+        "platen only touches"
+    );
+    let e = &e;
+    let pp = &e.particles;
+    let expected: f64 = (0..pp.len())
+        .map(|i| pp.mass[i] * p.gravity.g * pp.y[i])
+        .sum::<f64>()
+        / pp.volume(p.sample.thickness);
+    let got = rockdem::stress::average_stress(e).yy;
+    assert!(
+        ((got - expected) / expected).abs() < 2e-3,
+        "{got} vs {expected}"
+    );
+}
+
+#[test]
+fn a_platen_far_too_fast_is_diagnosed_not_nan() {
+    let mut p = small();
+    p.sample.kind = SampleKind::Triangular;
+    p.sample.columns = 10;
+    p.sample.rows = 10;
+    p.loading.platen_velocity = 2.0e4;
+    match rockdem::ucs::run(&p, &mut Silent) {
+        Err(RunError::Unstable {
+            stage,
+            diagnosis,
+            hint,
+            ..
+        }) => {
+            assert_eq!(stage, Stage::Load);
+            assert!(
+                diagnosis.contains("overlap") || diagnosis.contains("NaN"),
+                "{diagnosis}"
+            );
+            assert!(hint.contains("dt_factor"), "{hint}");
+        }
+        other => panic!("expected an instability, got {other:?}"),
+    }
+}
+
+#[test]
+fn deposition_step_cap_is_an_error() {
+    let mut p = small();
+    p.deposition.max_steps = 300;
+    match rockdem::ucs::run(&p, &mut Silent) {
+        Err(e @ RunError::NotSettled { .. }) => {
+            let msg = e.to_string();
+            assert!(msg.contains("deposition.max_steps"), "{msg}");
+        }
+        other => panic!("expected NotSettled, got {other:?}"),
+    }
+}
