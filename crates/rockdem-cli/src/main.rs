@@ -35,7 +35,7 @@ pub struct RunArgs {
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     sets: Vec<String>,
     /// Random seed of the packing (same as --set sample.seed=N)
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = parse_seed)]
     seed: Option<u64>,
     /// Worker threads (default: all cores); results do not depend on it
     #[arg(long)]
@@ -115,6 +115,13 @@ impl From<anyhow::Error> for Failure {
     }
 }
 
+fn parse_seed(s: &str) -> Result<u64, String> {
+    s.parse::<u64>()
+        .ok()
+        .filter(|&v| v <= i64::MAX as u64)
+        .ok_or_else(|| format!("--seed = {s}: must be an integer in [0, 2^63)"))
+}
+
 /// Reads the configuration file (if any) and applies `--set` and `--seed`.
 pub fn resolve_params(run: &RunArgs) -> Result<Params, Failure> {
     let text = match &run.config {
@@ -131,11 +138,6 @@ pub fn resolve_params(run: &RunArgs) -> Result<Params, Failure> {
         sets.push(parse_set(s)?);
     }
     if let Some(seed) = run.seed {
-        if seed > i64::MAX as u64 {
-            return Err(Failure::bad_input(format!(
-                "--seed = {seed}: must be an integer in [0, 2^63)"
-            )));
-        }
         sets.push(("sample.seed".to_string(), toml::Value::Integer(seed as i64)));
     }
     let p = Params::from_toml(&text, &sets).map_err(|e| match (&run.config, e) {
@@ -173,13 +175,7 @@ fn run_ucs(run: &RunArgs, out: &Path) -> Result<(), Failure> {
     let mut obs = progress::Bars::new();
     let result = rockdem::ucs::run(&params, &mut obs);
     obs.finish();
-    let result = match result {
-        Ok(r) => r,
-        Err(e) => {
-            staging.abandon();
-            return Err(e.into());
-        }
-    };
+    let result = result?;
     let wall = started.elapsed().as_secs_f64();
     let summary = output::summary(&params, &result, wall, threads);
     output::write_ucs(&staging, &params, &result, &summary)?;

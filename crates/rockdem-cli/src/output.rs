@@ -9,10 +9,20 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// A directory being filled; `commit` moves it to its final name.
+/// A directory being filled; `commit` moves it to its final name. Dropped
+/// without a commit (an error, a panic), it removes itself.
 pub struct Staging {
     pub dir: PathBuf,
     target: PathBuf,
+    committed: bool,
+}
+
+impl Drop for Staging {
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = fs::remove_dir_all(&self.dir);
+        }
+    }
 }
 
 impl Staging {
@@ -54,6 +64,7 @@ impl Staging {
         Ok(Staging {
             dir,
             target: target.to_path_buf(),
+            committed: false,
         })
     }
 
@@ -67,7 +78,7 @@ impl Staging {
     }
 
     /// Replaces `target` by the staged directory.
-    pub fn commit(self) -> Result<(), Failure> {
+    pub fn commit(mut self) -> Result<(), Failure> {
         let old = self.target.with_file_name(format!(
             ".{}.old-{}",
             self.target
@@ -86,15 +97,11 @@ impl Staging {
             }
             return Err(io_fail(&self.target, e));
         }
+        self.committed = true;
         if had_old {
             let _ = fs::remove_dir_all(&old);
         }
         Ok(())
-    }
-
-    /// Removes the staging directory; `target` stays as it was.
-    pub fn abandon(self) {
-        let _ = fs::remove_dir_all(&self.dir);
     }
 }
 

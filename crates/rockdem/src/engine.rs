@@ -24,6 +24,18 @@ pub const CHUNK: usize = 2048;
 /// Below this many particles the step runs on the calling thread.
 const PARALLEL_MIN: usize = 4 * CHUNK;
 
+/// Two mutable float slices of one chunk.
+type Two<'a> = (&'a mut [f64], &'a mut [f64]);
+/// The mutable slices of one chunk of the pair table: (bonded, xi), (fx, fy),
+/// (torque_i, torque_j), broke.
+type ContactSlices<'a> = (
+    (((&'a mut [bool], &'a mut [f64]), Two<'a>), Two<'a>),
+    &'a mut [u8],
+);
+/// The mutable slices of one chunk of particles: (x, y), (vx, vy), (fx, fy),
+/// (omega, torque), wall springs.
+type ParticleSlices<'a> = ((((Two<'a>, Two<'a>), Two<'a>), Two<'a>), &'a mut [f64]);
+
 /// Damping applied in the step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Damping {
@@ -269,16 +281,7 @@ impl Engine {
         let cfg = &self.config;
         let c = &mut self.contacts;
         let (ci, cj) = (&c.i, &c.j);
-        let work = |(k, ((((bonded, xi), (fx, fy)), (ti, tj)), broke)): (
-            usize,
-            (
-                (
-                    ((&mut [bool], &mut [f64]), (&mut [f64], &mut [f64])),
-                    (&mut [f64], &mut [f64]),
-                ),
-                &mut [u8],
-            ),
-        )| {
+        let work = |(k, ((((bonded, xi), (fx, fy)), (ti, tj)), broke)): (usize, ContactSlices)| {
             let start = k * CHUNK;
             contact_chunk(
                 cfg,
@@ -380,21 +383,10 @@ impl Engine {
             x_ref,
             y_ref,
         };
-        let work = |(k, (((((x, y), (vx, vy)), (fx, fy)), (om, tq)), wxi)): (
-            usize,
-            (
-                (
-                    (
-                        ((&mut [f64], &mut [f64]), (&mut [f64], &mut [f64])),
-                        (&mut [f64], &mut [f64]),
-                    ),
-                    (&mut [f64], &mut [f64]),
-                ),
-                &mut [f64],
-            ),
-        )| {
-            particle_chunk(&shared, k * CHUNK, x, y, vx, vy, fx, fy, om, tq, wxi)
-        };
+        let work =
+            |(k, (((((x, y), (vx, vy)), (fx, fy)), (om, tq)), wxi)): (usize, ParticleSlices)| {
+                particle_chunk(&shared, k * CHUNK, x, y, vx, vy, fx, fy, om, tq, wxi)
+            };
         let parallel = n >= PARALLEL_MIN && rayon::current_num_threads() > 1;
         self.particle_sums.clear();
         if parallel {

@@ -189,7 +189,8 @@ impl NeighborSearch {
                     old += 1;
                 }
                 let (bonded, xi) = if old < c.len() && c.i[old] as usize == i && c.j[old] == jj {
-                    (c.bonded[old], c.xi[old])
+                    old += 1;
+                    (c.bonded[old - 1], c.xi[old - 1])
                 } else {
                     (false, 0.0)
                 };

@@ -170,6 +170,8 @@ pub struct DepositionParams {
     pub force_ratio_tolerance: f64,
     pub weight_tolerance: f64,
     pub max_steps: u64,
+    pub lid_pressure: f64,
+    pub lid_velocity: f64,
 }
 
 impl Default for DepositionParams {
@@ -181,6 +183,8 @@ impl Default for DepositionParams {
             force_ratio_tolerance: 1e-3,
             weight_tolerance: 0.01,
             max_steps: 2_000_000,
+            lid_pressure: 1.0e6,
+            lid_velocity: 20.0,
         }
     }
 }
@@ -437,6 +441,8 @@ pub const FIELDS: &[Field] = &[
     Field { path: "deposition.force_ratio_tolerance", unit: "-", doc: "settled when mean unbalanced force / mean contact force is below this", range: Range::OpenClosed(0.0, 1.0) },
     Field { path: "deposition.weight_tolerance", unit: "-", doc: "settled when the bottom wall carries the total weight within this fraction", range: Range::OpenClosed(0.0, 1.0) },
     Field { path: "deposition.max_steps", unit: "steps", doc: "deposition step cap; ending unsettled is an error", range: Range::IntAtLeast(1) },
+    Field { path: "deposition.lid_pressure", unit: "Pa", doc: "pressure of the frictionless lid that follows the deposit down so the top face forms flat; 0: free surface (the top platen then meets a rough top)", range: Range::NonNegative },
+    Field { path: "deposition.lid_velocity", unit: "m/s", doc: "top speed of the servo-controlled lid", range: Range::Positive },
     Field { path: "release.force_ratio_tolerance", unit: "-", doc: "the released sample is at rest when the force ratio is below this", range: Range::OpenClosed(0.0, 1.0) },
     Field { path: "release.max_steps", unit: "steps", doc: "release step cap; ending unsettled is an error", range: Range::IntAtLeast(1) },
     Field { path: "gravity.g", unit: "m/s^2", doc: "gravitational acceleration (downwards); 0 switches gravity off", range: Range::Closed(0.0, 1000.0) },
@@ -452,6 +458,21 @@ pub const FIELDS: &[Field] = &[
     Field { path: "time.dt", unit: "s", doc: "explicit time step; 0 means use dt_factor", range: Range::NonNegative },
     Field { path: "numerics.skin_ratio", unit: "-", doc: "Verlet skin / radius_min: neighbour lists are rebuilt when a disc has moved half the skin", range: Range::OpenClosed(0.0, 10.0) },
 ];
+
+/// A TOML parser message on one line: the location and the reason, without the
+/// source excerpt.
+fn one_line(msg: &str) -> String {
+    msg.lines()
+        .map(str::trim_end)
+        .filter(|l| {
+            let t = l.trim_start();
+            !t.is_empty()
+                && !t.starts_with('|')
+                && !t.chars().next().is_some_and(|c| c.is_ascii_digit())
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
+}
 
 /// Looks a dotted path up in a TOML table.
 fn lookup<'a>(root: &'a toml::Value, path: &str) -> Option<&'a toml::Value> {
@@ -572,7 +593,7 @@ impl Params {
     pub fn from_toml(text: &str, sets: &[(String, toml::Value)]) -> Result<Params, ParamError> {
         let mut doc: toml::Value = toml::Value::Table(
             text.parse::<toml::Table>()
-                .map_err(|e| ParamError::Syntax(e.to_string().trim().to_string()))?,
+                .map_err(|e| ParamError::Syntax(one_line(&e.to_string())))?,
         );
         for (path, value) in sets {
             set_path(&mut doc, path, value.clone())?;

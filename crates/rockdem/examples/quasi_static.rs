@@ -1,6 +1,12 @@
 //! Quasi-static check: one packing, the compression test at several platen velocities.
 use rockdem::params::Params;
 use rockdem::run::Silent;
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Cached {
+    discs: Vec<rockdem::particles::Disc>,
+    steps: u64,
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let (vels, sets): (Vec<&String>, Vec<&String>) = args.iter().partition(|a| !a.contains('='));
@@ -10,7 +16,27 @@ fn main() {
         .collect();
     let p = Params::from_toml("", &sets).unwrap();
     let t = std::time::Instant::now();
-    let (discs, dep) = rockdem::sample::packing_discs(&p, &mut Silent).unwrap();
+    let cache = std::env::var("PACKING_CACHE").ok();
+    let (discs, dep) = match cache.as_ref().and_then(|c| std::fs::read_to_string(c).ok()) {
+        Some(text) => toml::from_str::<Cached>(&text)
+            .map(|c| (c.discs, c.steps))
+            .unwrap(),
+        None => {
+            let r = rockdem::sample::packing_discs(&p, &mut Silent).unwrap();
+            if let Some(c) = &cache {
+                std::fs::write(
+                    c,
+                    toml::to_string(&Cached {
+                        discs: r.0.clone(),
+                        steps: r.1,
+                    })
+                    .unwrap(),
+                )
+                .unwrap();
+            }
+            r
+        }
+    };
     let s = rockdem::sample::prepare(&p, &discs, dep, &mut Silent).unwrap();
     println!(
         "deposit {dep} steps, release {} steps, {} discs, {} bonds, packing {:.3}, {:?}",
@@ -25,6 +51,22 @@ fn main() {
         q.loading.platen_velocity = v.parse().unwrap();
         let t = std::time::Instant::now();
         let r = rockdem::ucs::run_ucs(&q, s.clone(), &mut Silent).unwrap();
+        if let Ok(dir) = std::env::var("CURVE_DIR") {
+            let mut out = String::from("strain,stress_yy_pa,platen_stress_pa,axial_strain_mid,lateral_strain_mid,broken,kinetic_energy_j\n");
+            for c in &r.curve {
+                out.push_str(&format!(
+                    "{},{},{},{},{},{},{}\n",
+                    c.strain,
+                    c.stress_yy_pa,
+                    c.platen_stress_pa,
+                    c.axial_strain_mid,
+                    c.lateral_strain_mid,
+                    c.bonds_broken_tensile + c.bonds_broken_shear,
+                    c.kinetic_energy_j
+                ));
+            }
+            std::fs::write(format!("{dir}/curve_v{v}.csv"), out).unwrap();
+        }
         let a = &r.paper.analysis;
         let b = &r.platen.analysis;
         let last = r.curve.last().unwrap();
