@@ -96,6 +96,7 @@ struct ParticleSums {
     max_disp_sq: f64,
     wall_fx: [f64; WALLS],
     wall_fy: [f64; WALLS],
+    wall_touching: [u32; WALLS],
     wall_contacts: u32,
     wall_force_sum: f64,
 }
@@ -195,7 +196,19 @@ impl Engine {
     pub fn rebuild_neighbors(&mut self) {
         self.search.reach = self.config.law.dcrit;
         self.search.skin = self.config.skin;
-        self.search.rebuild(&self.particles, &mut self.contacts);
+        let dropped = self.search.rebuild(&self.particles, &mut self.contacts);
+        for (i, j) in dropped {
+            let (x, y) = contact_point(&self.particles, i as usize, j as usize);
+            self.breaks.push(BreakEvent {
+                step: self.step,
+                time_s: self.time,
+                x_m: x,
+                y_m: y,
+                mode: BreakMode::Tensile,
+                i,
+                j,
+            });
+        }
         self.needs_rebuild = false;
     }
 
@@ -263,6 +276,7 @@ impl Engine {
         for w in 0..WALLS {
             self.walls[w].fx = psum.wall_fx[w];
             self.walls[w].fy = psum.wall_fy[w];
+            self.walls[w].contacts = psum.wall_touching[w];
         }
         self.needs_rebuild = psum.max_disp_sq > self.search.trigger_sq();
     }
@@ -423,6 +437,7 @@ impl Engine {
             for w in 0..WALLS {
                 total.wall_fx[w] += s.wall_fx[w];
                 total.wall_fy[w] += s.wall_fy[w];
+                total.wall_touching[w] += s.wall_touching[w];
             }
             total.wall_contacts += s.wall_contacts;
             total.wall_force_sum += s.wall_force_sum;
@@ -660,6 +675,7 @@ fn particle_chunk(
             tq -= l * f_t;
             s.wall_fx[w] -= wfx;
             s.wall_fy[w] -= wfy;
+            s.wall_touching[w] += 1;
             s.wall_contacts += 1;
             s.wall_force_sum += (f_n * f_n + f_t * f_t).sqrt();
         }

@@ -89,9 +89,12 @@ impl NeighborSearch {
     }
 
     /// Rebuilds the pair table from the current positions, keeping the state of pairs
-    /// that stay in it. Pairs that leave it are open and unbonded (their gap exceeds
-    /// `reach`), so nothing is lost.
-    pub fn rebuild(&mut self, p: &Particles, c: &mut Contacts) {
+    /// that stay in it. A pair leaves it only when its gap exceeds `reach + skin`.
+    /// For an unbonded pair that loses nothing; a bonded pair can only leave if its
+    /// discs jumped apart by more than the skin within one step (a run going
+    /// unstable): such pairs are returned, since by the law they broke in tension.
+    pub fn rebuild(&mut self, p: &Particles, c: &mut Contacts) -> Vec<(u32, u32)> {
+        let mut dropped = Vec::new();
         let n = p.len();
         self.rebuilds += 1;
         self.x_ref.clear();
@@ -101,7 +104,7 @@ impl NeighborSearch {
         let mut new = Contacts::default();
         if n == 0 {
             *c = new;
-            return;
+            return dropped;
         }
         let a_max = p.radius.iter().cloned().fold(0.0, f64::max);
         let cutoff = 2.0 * a_max + self.reach + self.skin;
@@ -185,7 +188,9 @@ impl NeighborSearch {
                 // advance the old list to (i, jj), carrying the state of a matching pair
                 let key = ((i as u64) << 32) | jj as u64;
                 while old < c.len() && (((c.i[old] as u64) << 32) | c.j[old] as u64) < key {
-                    debug_assert!(!c.bonded[old], "a bonded pair left the neighbour list");
+                    if c.bonded[old] {
+                        dropped.push((c.i[old], c.j[old]));
+                    }
                     old += 1;
                 }
                 let (bonded, xi) = if old < c.len() && c.i[old] as usize == i && c.j[old] == jj {
@@ -206,8 +211,14 @@ impl NeighborSearch {
         new.torque_i = vec![0.0; m];
         new.torque_j = vec![0.0; m];
         new.broke = vec![0; m];
+        dropped.extend(
+            (old..c.len())
+                .filter(|&k| c.bonded[k])
+                .map(|k| (c.i[k], c.j[k])),
+        );
         build_adjacency(n, &mut new);
         *c = new;
+        dropped
     }
 }
 
@@ -266,12 +277,17 @@ mod tests {
         let mut p = Particles::from_discs(&discs, 1.0, 1.0);
         let mut ns = NeighborSearch::new(0.5, 0.2);
         let mut c = Contacts::default();
-        ns.rebuild(&p, &mut c);
+        assert!(ns.rebuild(&p, &mut c).is_empty());
         let got: Vec<(u32, u32)> = c.i.iter().cloned().zip(c.j.iter().cloned()).collect();
         assert_eq!(got, brute_force(&p, 0.7));
         // mark some state, move a little, rebuild: state follows the pair
+        // (bonds only where the gap is within the reach, as bonding makes them)
         for k in (0..c.len()).step_by(3) {
-            c.bonded[k] = true;
+            let (i, j) = (c.i[k] as usize, c.j[k] as usize);
+            let gap = ((p.x[i] - p.x[j]).powi(2) + (p.y[i] - p.y[j]).powi(2)).sqrt()
+                - p.radius[i]
+                - p.radius[j];
+            c.bonded[k] = gap <= 0.2;
             c.xi[k] = k as f64;
         }
         let marked: Vec<(u32, u32, f64)> = (0..c.len())
@@ -281,7 +297,7 @@ mod tests {
         for k in 0..p.len() {
             p.x[k] += 0.01 * (k % 7) as f64;
         }
-        ns.rebuild(&p, &mut c);
+        assert!(ns.rebuild(&p, &mut c).is_empty(), "no bond lost");
         for (i, j, xi) in marked {
             let k = (0..c.len()).find(|&k| c.i[k] == i && c.j[k] == j).unwrap();
             assert!(c.bonded[k]);

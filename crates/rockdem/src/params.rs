@@ -170,8 +170,6 @@ pub struct DepositionParams {
     pub force_ratio_tolerance: f64,
     pub weight_tolerance: f64,
     pub max_steps: u64,
-    pub lid_pressure: f64,
-    pub lid_velocity: f64,
 }
 
 impl Default for DepositionParams {
@@ -183,8 +181,6 @@ impl Default for DepositionParams {
             force_ratio_tolerance: 1e-3,
             weight_tolerance: 0.01,
             max_steps: 2_000_000,
-            lid_pressure: 1.0e6,
-            lid_velocity: 20.0,
         }
     }
 }
@@ -441,8 +437,6 @@ pub const FIELDS: &[Field] = &[
     Field { path: "deposition.force_ratio_tolerance", unit: "-", doc: "settled when mean unbalanced force / mean contact force is below this", range: Range::OpenClosed(0.0, 1.0) },
     Field { path: "deposition.weight_tolerance", unit: "-", doc: "settled when the bottom wall carries the total weight within this fraction", range: Range::OpenClosed(0.0, 1.0) },
     Field { path: "deposition.max_steps", unit: "steps", doc: "deposition step cap; ending unsettled is an error", range: Range::IntAtLeast(1) },
-    Field { path: "deposition.lid_pressure", unit: "Pa", doc: "pressure of the frictionless lid that follows the deposit down so the top face forms flat; 0: free surface (the top platen then meets a rough top)", range: Range::NonNegative },
-    Field { path: "deposition.lid_velocity", unit: "m/s", doc: "top speed of the servo-controlled lid", range: Range::Positive },
     Field { path: "release.force_ratio_tolerance", unit: "-", doc: "the released sample is at rest when the force ratio is below this", range: Range::OpenClosed(0.0, 1.0) },
     Field { path: "release.max_steps", unit: "steps", doc: "release step cap; ending unsettled is an error", range: Range::IntAtLeast(1) },
     Field { path: "gravity.g", unit: "m/s^2", doc: "gravitational acceleration (downwards); 0 switches gravity off", range: Range::Closed(0.0, 1000.0) },

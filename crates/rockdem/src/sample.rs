@@ -9,12 +9,8 @@
 //!   is short, and it is random in radii and positions.
 //! * **Deposition**: gravity, floor and side walls, no bonds, frictionless by default,
 //!   with its own damping (viscous by default: local damping does not damp a falling
-//!   cloud). A frictionless lid follows the falling discs down and presses lightly
-//!   (`deposition.lid_pressure`, servo-controlled), so the top face forms flat against
-//!   it, like the ground end of a lab specimen; 0 leaves a free, rough surface.
-//!   Settled when the force ratio is below tolerance, the floor carries the weight
-//!   (plus the lid's push) within tolerance and the lid presses within 5 % of its
-//!   target; hitting the step cap is an error.
+//!   cloud). Settled when the force ratio is below tolerance and the floor carries
+//!   the weight within tolerance; hitting the step cap is an error.
 //! * **Bonding**: every pair with `delta >= -d_crit`; discs left without a bond carry no
 //!   load and are removed (default) and counted.
 //! * **Release**: side walls removed, the bonded sample comes to rest under gravity with
@@ -210,21 +206,9 @@ pub fn deposit(p: &Params, discs: &[Disc], obs: &mut dyn Observer) -> Result<Pac
     e.set_wall(WallId::Left, 0.0);
     e.set_wall(WallId::Right, p.sample.width);
     let d = &p.deposition;
-    // The lid: a frictionless wall on top, servo-controlled to press with
-    // `lid_pressure`, so that the top face forms flat against it.
-    let lid_force = d.lid_pressure * p.sample.width * p.sample.thickness;
-    if lid_force > 0.0 {
-        let (_, top) = e.particles.y_extent();
-        e.set_wall(WallId::Top, top);
-    }
     let mut steps = 0;
     let mut first_ratio = f64::NAN;
     loop {
-        if lid_force > 0.0 {
-            let f = e.wall(WallId::Top).fy;
-            let err = ((lid_force - f) / lid_force).clamp(-1.0, 1.0);
-            e.wall_mut(WallId::Top).normal_velocity = d.lid_velocity * err;
-        }
         e.run(CHECK_INTERVAL);
         steps += CHECK_INTERVAL;
         check_health(&e, Stage::Deposit, steps)?;
@@ -232,18 +216,13 @@ pub fn deposit(p: &Params, discs: &[Disc], obs: &mut dyn Observer) -> Result<Pac
         if !first_ratio.is_finite() && ratio.is_finite() && e.stats.mean_contact_force > 0.0 {
             first_ratio = ratio;
         }
-        let lid = e.wall(WallId::Top);
-        let lid_now = if lid.active { lid.fy } else { 0.0 };
         let floor = -e.wall(WallId::Bottom).fy;
-        let load = weight + lid_now;
-        let weight_error = if load > 0.0 {
-            (floor - load).abs() / load
+        let weight_error = if weight > 0.0 {
+            (floor - weight).abs() / weight
         } else {
             0.0
         };
-        let lid_ok = lid_force <= 0.0 || (lid_now - lid_force).abs() < 0.05 * lid_force;
-        let settled =
-            ratio < d.force_ratio_tolerance && weight_error < d.weight_tolerance && lid_ok;
+        let settled = ratio < d.force_ratio_tolerance && weight_error < d.weight_tolerance;
         report(
             obs,
             &e,

@@ -30,6 +30,8 @@ pub struct Wall {
     /// Force exerted by the particles on the wall in the last step, N.
     pub fx: f64,
     pub fy: f64,
+    /// Discs touching the wall in the last step.
+    pub contacts: u32,
 }
 
 impl Wall {
@@ -49,6 +51,7 @@ impl Wall {
             normal_velocity: 0.0,
             fx: 0.0,
             fy: 0.0,
+            contacts: 0,
         }
     }
 
