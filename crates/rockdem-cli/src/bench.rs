@@ -66,8 +66,8 @@ pub fn run(json: bool, threads: Option<usize>, large: usize, steps: u64) -> Resu
     pl.sample.kind = SampleKind::Triangular;
     pl.sample.columns = side;
     pl.sample.rows = large.div_ceil(side);
-    pl.release.max_steps = 200;
-    pl.release.force_ratio_tolerance = 1.0;
+    // no gravity: the lattice is at rest as built, no settling to wait for
+    pl.gravity.g = 0.0;
     if !json {
         eprintln!(
             "preparing a bonded triangular lattice of {} discs ...",
