@@ -170,6 +170,8 @@ pub struct DepositionParams {
     pub force_ratio_tolerance: f64,
     pub weight_tolerance: f64,
     pub max_steps: u64,
+    pub seat_pressure: f64,
+    pub seat_velocity: f64,
 }
 
 impl Default for DepositionParams {
@@ -181,6 +183,8 @@ impl Default for DepositionParams {
             force_ratio_tolerance: 1e-3,
             weight_tolerance: 0.01,
             max_steps: 2_000_000,
+            seat_pressure: 5.0e6,
+            seat_velocity: 1.0,
         }
     }
 }
@@ -437,6 +441,8 @@ pub const FIELDS: &[Field] = &[
     Field { path: "deposition.force_ratio_tolerance", unit: "-", doc: "settled when mean unbalanced force / mean contact force is below this", range: Range::OpenClosed(0.0, 1.0) },
     Field { path: "deposition.weight_tolerance", unit: "-", doc: "settled when the bottom wall carries the total weight within this fraction", range: Range::OpenClosed(0.0, 1.0) },
     Field { path: "deposition.max_steps", unit: "steps", doc: "deposition step cap; ending unsettled is an error", range: Range::IntAtLeast(1) },
+    Field { path: "deposition.seat_pressure", unit: "Pa", doc: "a frictionless platen presses the settled, unbonded deposit with this pressure so the top face is flat (like a ground specimen end); 0: leave the rough free surface", range: Range::NonNegative },
+    Field { path: "deposition.seat_velocity", unit: "m/s", doc: "speed of the seating platen", range: Range::Positive },
     Field { path: "release.force_ratio_tolerance", unit: "-", doc: "the released sample is at rest when the force ratio is below this", range: Range::OpenClosed(0.0, 1.0) },
     Field { path: "release.max_steps", unit: "steps", doc: "release step cap; ending unsettled is an error", range: Range::IntAtLeast(1) },
     Field { path: "gravity.g", unit: "m/s^2", doc: "gravitational acceleration (downwards); 0 switches gravity off", range: Range::Closed(0.0, 1000.0) },

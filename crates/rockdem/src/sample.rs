@@ -11,6 +11,8 @@
 //!   with its own damping (viscous by default: local damping does not damp a falling
 //!   cloud). Settled when the force ratio is below tolerance and the floor carries
 //!   the weight within tolerance; hitting the step cap is an error.
+//! * **Seating**: a frictionless platen presses the settled deposit from above
+//!   (5 MPa by default) and the deposit settles again, so the top face is flat.
 //! * **Bonding**: every pair with `delta >= -d_crit`; discs left without a bond carry no
 //!   load and are removed (default) and counted.
 //! * **Release**: side walls removed, the bonded sample comes to rest under gravity with
@@ -26,6 +28,8 @@ use rand::{seq::SliceRandom, Rng, SeedableRng};
 
 /// Steps between two checks of the settling criteria and of the state's health.
 pub const CHECK_INTERVAL: u64 = 100;
+/// Steps between two checks of the seating platen's force.
+const SEAT_INTERVAL: u64 = 10;
 
 /// A deposited (unbonded) packing: what a parameter study can reuse.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -232,10 +236,11 @@ pub fn deposit(p: &Params, discs: &[Disc], obs: &mut dyn Observer) -> Result<Pac
             settle_fraction(first_ratio, ratio, d.force_ratio_tolerance),
         )?;
         if settled {
+            let seat_steps = seat(p, &mut e, steps, obs)?;
             return Ok(Packing {
                 discs: e.particles.discs(),
-                steps,
-                force_ratio: ratio,
+                steps: steps + seat_steps,
+                force_ratio: e.stats.force_ratio,
                 weight_error,
             });
         }
@@ -255,6 +260,83 @@ pub fn deposit(p: &Params, discs: &[Disc], obs: &mut dyn Observer) -> Result<Pac
             });
         }
     }
+}
+
+/// Seats the settled, still unbonded deposit: a frictionless platen comes down on
+/// its highest point at `deposition.seat_velocity` until it presses with
+/// `deposition.seat_pressure`, stops, and the deposit settles again. The loose top
+/// discs rearrange under it into a flat face, as a lab specimen's ends are ground
+/// flat; without it the test platen meets a handful of discs and the toe dominates
+/// the curve (docs/model.md). Returns the steps taken; the platen is removed.
+fn seat(
+    p: &Params,
+    e: &mut Engine,
+    steps_before: u64,
+    obs: &mut dyn Observer,
+) -> Result<u64, RunError> {
+    let d = &p.deposition;
+    let force = d.seat_pressure * p.sample.width * p.sample.thickness;
+    if force <= 0.0 {
+        return Ok(0);
+    }
+    let (_, top) = e.particles.y_extent();
+    e.set_wall(WallId::Top, top);
+    e.wall_mut(WallId::Top).normal_velocity = d.seat_velocity;
+    let mut steps = 0;
+    let cap = |steps: u64, e: &Engine| -> Result<(), RunError> {
+        if steps_before + steps >= d.max_steps {
+            return Err(RunError::NotSettled {
+                stage: Stage::Deposit,
+                steps: steps_before + steps,
+                force_ratio: e.stats.force_ratio,
+                tolerance: d.force_ratio_tolerance,
+                extra: format!(
+                    " while seating (platen force {:.3e} N of {:.3e} N)",
+                    e.wall(WallId::Top).fy,
+                    force
+                ),
+                cap_key: "deposition.max_steps",
+                damping_key: "deposition.gamma",
+            });
+        }
+        Ok(())
+    };
+    while e.wall(WallId::Top).fy < force {
+        e.run(SEAT_INTERVAL);
+        steps += SEAT_INTERVAL;
+        if steps % CHECK_INTERVAL == 0 {
+            check_health(e, Stage::Deposit, steps_before + steps)?;
+            report(
+                obs,
+                e,
+                Stage::Deposit,
+                steps_before + steps,
+                d.max_steps,
+                1.0,
+            )?;
+        }
+        cap(steps, e)?;
+    }
+    e.wall_mut(WallId::Top).normal_velocity = 0.0;
+    loop {
+        e.run(CHECK_INTERVAL);
+        steps += CHECK_INTERVAL;
+        check_health(e, Stage::Deposit, steps_before + steps)?;
+        report(
+            obs,
+            e,
+            Stage::Deposit,
+            steps_before + steps,
+            d.max_steps,
+            1.0,
+        )?;
+        if e.stats.force_ratio < d.force_ratio_tolerance {
+            break;
+        }
+        cap(steps, e)?;
+    }
+    e.wall_mut(WallId::Top).active = false;
+    Ok(steps)
 }
 
 /// The discs to bond: a deposited packing, or the triangular lattice.
