@@ -57,6 +57,12 @@ pub trait Observer {
     fn progress(&mut self, _p: &Progress) -> Control {
         Control::Continue
     }
+
+    /// Called at every recorded point of the compression test with the engine in
+    /// the state the point describes (breaks of the interval already counted), and
+    /// once more with `last = true` at the final point. Writers of snapshots, VTK
+    /// files or pictures hook in here; the default does nothing and costs nothing.
+    fn record(&mut self, _engine: &Engine, _point: &crate::ucs::CurvePoint, _last: bool) {}
 }
 
 /// An observer that ignores everything.

@@ -64,6 +64,65 @@ pub fn average_stress(e: &Engine) -> Stress {
     }
 }
 
+/// Stress of every particle, Pa: `sigma_p = -(1 / V_p) sum_c sym(b_c f_c)` over its
+/// pairs and wall contacts (b from the centre to the contact point, f the force on
+/// p), the per-particle form of [`average_stress`]: their volume-weighted mean is
+/// the average stress.
+pub fn particle_stresses(e: &Engine) -> Vec<Stress> {
+    let (p, c) = (&e.particles, &e.contacts);
+    let n = p.len();
+    let mut s = vec![Stress::default(); n];
+    for k in 0..c.len() {
+        let (fx, fy) = (c.fx[k], c.fy[k]);
+        if fx == 0.0 && fy == 0.0 {
+            continue;
+        }
+        let (i, j) = (c.i[k] as usize, c.j[k] as usize);
+        let (dx, dy) = (p.x[i] - p.x[j], p.y[i] - p.y[j]);
+        let d = (dx * dx + dy * dy).sqrt();
+        let delta = p.radius[i] + p.radius[j] - d;
+        let (nx, ny) = (dx / d, dy / d);
+        // branch of i: -(a_i - delta/2) n, force +f; branch of j: +(a_j - delta/2) n, force -f
+        for (q, l) in [
+            (i, p.radius[i] - 0.5 * delta),
+            (j, p.radius[j] - 0.5 * delta),
+        ] {
+            s[q].xx += l * nx * fx;
+            s[q].yy += l * ny * fy;
+            s[q].xy += 0.5 * l * (nx * fy + ny * fx);
+        }
+    }
+    let cfg = &e.config;
+    for (w, wall) in e.walls.iter().enumerate().filter(|(_, w)| w.active) {
+        let (tx, ty) = (-wall.ny, wall.nx);
+        for i in 0..n {
+            let a = p.radius[i];
+            let delta = a - wall.distance(p.x[i], p.y[i]);
+            if delta <= 0.0 {
+                continue;
+            }
+            let f_n = cfg.k_wall * delta;
+            let f_t = if cfg.mu_wall > 0.0 {
+                -cfg.law.kt * e.wall_xi[i * WALLS + w]
+            } else {
+                0.0
+            };
+            let (fx, fy) = (f_n * wall.nx + f_t * tx, f_n * wall.ny + f_t * ty);
+            let l = a - 0.5 * delta;
+            s[i].xx += l * wall.nx * fx;
+            s[i].yy += l * wall.ny * fy;
+            s[i].xy += 0.5 * l * (wall.nx * fy + wall.ny * fx);
+        }
+    }
+    for (i, st) in s.iter_mut().enumerate() {
+        let v = std::f64::consts::PI * p.radius[i] * p.radius[i] * cfg.thickness;
+        st.xx /= v;
+        st.yy /= v;
+        st.xy /= v;
+    }
+    s
+}
+
 /// Homogeneous strain of a set of particles from their displacements: least-squares
 /// slopes of `u_x` against `x_0` and of `u_y` against `y_0`. Returns `(eps_xx, eps_yy)`,
 /// extension positive; None with fewer than 3 particles or no spread.

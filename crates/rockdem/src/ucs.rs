@@ -223,7 +223,9 @@ pub fn run_ucs(
                 step: steps,
             });
         }
-        if let Some(reason) = monitor.push(strain, s.yy) {
+        let stop = monitor.push(strain, s.yy);
+        obs.record(e, &point, stop.is_some());
+        if let Some(reason) = stop {
             break reason;
         }
         e.run(lp.record_interval);

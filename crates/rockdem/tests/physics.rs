@@ -376,6 +376,19 @@ fn average_stress_obeys_the_virial_theorem_at_rest() {
     );
     let v = e.particles.volume(1.0);
     let lhs = average_stress(&e).yy * v;
+    // the per-particle stresses average (volume-weighted) to the same tensor
+    let ps = rockdem::stress::particle_stresses(&e);
+    let avg = average_stress(&e);
+    let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+    for (i, s) in ps.iter().enumerate() {
+        let vp = std::f64::consts::PI * e.particles.radius[i].powi(2);
+        sxx += vp * s.xx / v;
+        syy += vp * s.yy / v;
+        sxy += vp * s.xy / v;
+    }
+    let scale = avg.yy.abs();
+    assert!((sxx - avg.xx).abs() < 1e-9 * scale && (syy - avg.yy).abs() < 1e-9 * scale);
+    assert!((sxy - avg.xy).abs() < 1e-9 * scale);
     let f_top = e.wall(WallId::Top).fy;
     assert!(f_top > 0.0, "platen carries load");
     let weight_moment: f64 = (0..e.particles.len())
