@@ -45,6 +45,21 @@ impl Contacts {
         self.i.is_empty()
     }
 
+    /// Empties the table, keeping its buffers.
+    pub fn clear(&mut self) {
+        self.i.clear();
+        self.j.clear();
+        self.bonded.clear();
+        self.xi.clear();
+        self.fx.clear();
+        self.fy.clear();
+        self.torque_i.clear();
+        self.torque_j.clear();
+        self.broke.clear();
+        self.adj_start.clear();
+        self.adj.clear();
+    }
+
     /// Number of intact bonds.
     pub fn bonds(&self) -> usize {
         self.bonded.iter().filter(|&&b| b).count()
@@ -64,6 +79,9 @@ pub struct NeighborSearch {
     cell_items: Vec<u32>,
     cell_of: Vec<u32>,
     scratch: Vec<u32>,
+    fill: Vec<u32>,
+    /// The previous pair table, kept so that rebuilds reuse its buffers.
+    spare: Contacts,
     /// How many rebuilds so far.
     pub rebuilds: u64,
 }
@@ -101,9 +119,11 @@ impl NeighborSearch {
         self.x_ref.extend_from_slice(&p.x);
         self.y_ref.clear();
         self.y_ref.extend_from_slice(&p.y);
-        let mut new = Contacts::default();
+        // Fill the spare table (its buffers keep their capacity), then swap it in.
+        let mut new = std::mem::take(&mut self.spare);
+        new.clear();
         if n == 0 {
-            *c = new;
+            self.spare = std::mem::replace(c, new);
             return dropped;
         }
         let a_max = p.radius.iter().cloned().fold(0.0, f64::max);
@@ -144,11 +164,12 @@ impl NeighborSearch {
         }
         self.cell_items.clear();
         self.cell_items.resize(n, 0);
-        let mut fill = self.cell_start.clone();
+        self.fill.clear();
+        self.fill.extend_from_slice(&self.cell_start);
         for k in 0..n {
             let cc = self.cell_of[k] as usize;
-            self.cell_items[fill[cc] as usize] = k as u32;
-            fill[cc] += 1;
+            self.cell_items[self.fill[cc] as usize] = k as u32;
+            self.fill[cc] += 1;
         }
 
         let mut old = 0usize;
@@ -206,43 +227,45 @@ impl NeighborSearch {
             }
         }
         let m = new.i.len();
-        new.fx = vec![0.0; m];
-        new.fy = vec![0.0; m];
-        new.torque_i = vec![0.0; m];
-        new.torque_j = vec![0.0; m];
-        new.broke = vec![0; m];
+        new.fx.resize(m, 0.0);
+        new.fy.resize(m, 0.0);
+        new.torque_i.resize(m, 0.0);
+        new.torque_j.resize(m, 0.0);
+        new.broke.resize(m, 0);
         dropped.extend(
             (old..c.len())
                 .filter(|&k| c.bonded[k])
                 .map(|k| (c.i[k], c.j[k])),
         );
-        build_adjacency(n, &mut new);
-        *c = new;
+        build_adjacency(n, &mut new, &mut self.fill);
+        self.spare = std::mem::replace(c, new);
         dropped
     }
 }
 
-/// Fills the per-particle pair lists (CSR), each in increasing pair order.
-pub fn build_adjacency(n: usize, c: &mut Contacts) {
-    let mut start = vec![0u32; n + 1];
+/// Fills the per-particle pair lists (CSR), each in increasing pair order;
+/// `fill` is scratch space.
+pub fn build_adjacency(n: usize, c: &mut Contacts, fill: &mut Vec<u32>) {
+    c.adj_start.clear();
+    c.adj_start.resize(n + 1, 0);
     for k in 0..c.len() {
-        start[c.i[k] as usize + 1] += 1;
-        start[c.j[k] as usize + 1] += 1;
+        c.adj_start[c.i[k] as usize + 1] += 1;
+        c.adj_start[c.j[k] as usize + 1] += 1;
     }
     for k in 0..n {
-        start[k + 1] += start[k];
+        c.adj_start[k + 1] += c.adj_start[k];
     }
-    let mut fill = start.clone();
-    let mut adj = vec![0u32; 2 * c.len()];
+    fill.clear();
+    fill.extend_from_slice(&c.adj_start[..n]);
+    c.adj.clear();
+    c.adj.resize(2 * c.len(), 0);
     for k in 0..c.len() {
         let (i, j) = (c.i[k] as usize, c.j[k] as usize);
-        adj[fill[i] as usize] = 2 * k as u32;
+        c.adj[fill[i] as usize] = 2 * k as u32;
         fill[i] += 1;
-        adj[fill[j] as usize] = 2 * k as u32 + 1;
+        c.adj[fill[j] as usize] = 2 * k as u32 + 1;
         fill[j] += 1;
     }
-    c.adj_start = start;
-    c.adj = adj;
 }
 
 #[cfg(test)]
