@@ -15,6 +15,7 @@ pub mod particles;
 pub mod run;
 pub mod sample;
 pub mod stress;
+pub mod study;
 pub mod ucs;
 pub mod walls;
 

@@ -199,6 +199,9 @@ fn settle_fraction(start: f64, now: f64, tol: f64) -> f64 {
 pub fn deposit(p: &Params, discs: &[Disc], obs: &mut dyn Observer) -> Result<Packing, RunError> {
     let mut cfg = test_config(p);
     cfg.law.mu = p.deposition.mu;
+    // no bonds in a deposit: the bond length plays no part (and must not, so that
+    // one packing serves every d_crit of a study)
+    cfg.law.dcrit = 0.0;
     cfg.damping = Damping {
         model: p.deposition.damping_model,
         gamma: p.deposition.gamma,

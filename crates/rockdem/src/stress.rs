@@ -33,6 +33,25 @@ pub fn average_stress(e: &Engine) -> Stress {
         sxy += 0.5 * (dx * fy + dy * fx);
     }
     let cfg = &e.config;
+    // branch vector b = -(a - delta/2) n_w; the term is -b sym f
+    for_each_wall_contact(e, |_, l, (nx, ny), (fx, fy)| {
+        sxx += l * nx * fx;
+        syy += l * ny * fy;
+        sxy += 0.5 * l * (nx * fy + ny * fx);
+    });
+    let v = p.volume(cfg.thickness);
+    Stress {
+        xx: sxx / v,
+        yy: syy / v,
+        xy: sxy / v,
+    }
+}
+
+/// Calls `f(particle, l, n_w, force on the particle)` for every disc touching an
+/// active wall, with `l = a - delta/2` the distance from the centre to the contact
+/// point and `n_w` the wall's inward normal; forces as the engine computes them.
+fn for_each_wall_contact(e: &Engine, mut f: impl FnMut(usize, f64, (f64, f64), (f64, f64))) {
+    let (p, cfg) = (&e.particles, &e.config);
     for (w, wall) in e.walls.iter().enumerate().filter(|(_, w)| w.active) {
         let (tx, ty) = (-wall.ny, wall.nx);
         for i in 0..p.len() {
@@ -47,20 +66,9 @@ pub fn average_stress(e: &Engine) -> Stress {
             } else {
                 0.0
             };
-            let (fx, fy) = (f_n * wall.nx + f_t * tx, f_n * wall.ny + f_t * ty);
-            // branch vector b = -(a - delta/2) n_w; the term is -b sym f
-            let l = a - 0.5 * delta;
-            let (bx, by) = (l * wall.nx, l * wall.ny);
-            sxx += bx * fx;
-            syy += by * fy;
-            sxy += 0.5 * (bx * fy + by * fx);
+            let force = (f_n * wall.nx + f_t * tx, f_n * wall.ny + f_t * ty);
+            f(i, a - 0.5 * delta, (wall.nx, wall.ny), force);
         }
-    }
-    let v = p.volume(cfg.thickness);
-    Stress {
-        xx: sxx / v,
-        yy: syy / v,
-        xy: sxy / v,
     }
 }
 
@@ -93,27 +101,11 @@ pub fn particle_stresses(e: &Engine) -> Vec<Stress> {
         }
     }
     let cfg = &e.config;
-    for (w, wall) in e.walls.iter().enumerate().filter(|(_, w)| w.active) {
-        let (tx, ty) = (-wall.ny, wall.nx);
-        for i in 0..n {
-            let a = p.radius[i];
-            let delta = a - wall.distance(p.x[i], p.y[i]);
-            if delta <= 0.0 {
-                continue;
-            }
-            let f_n = cfg.k_wall * delta;
-            let f_t = if cfg.mu_wall > 0.0 {
-                -cfg.law.kt * e.wall_xi[i * WALLS + w]
-            } else {
-                0.0
-            };
-            let (fx, fy) = (f_n * wall.nx + f_t * tx, f_n * wall.ny + f_t * ty);
-            let l = a - 0.5 * delta;
-            s[i].xx += l * wall.nx * fx;
-            s[i].yy += l * wall.ny * fy;
-            s[i].xy += 0.5 * l * (wall.nx * fy + wall.ny * fx);
-        }
-    }
+    for_each_wall_contact(e, |i, l, (nx, ny), (fx, fy)| {
+        s[i].xx += l * nx * fx;
+        s[i].yy += l * ny * fy;
+        s[i].xy += 0.5 * l * (nx * fy + ny * fx);
+    });
     for (i, st) in s.iter_mut().enumerate() {
         let v = std::f64::consts::PI * p.radius[i] * p.radius[i] * cfg.thickness;
         st.xx /= v;
