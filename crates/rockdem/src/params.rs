@@ -234,7 +234,7 @@ pub struct LoadingParams {
 impl Default for LoadingParams {
     fn default() -> Self {
         LoadingParams {
-            platen_velocity: 0.25,
+            platen_velocity: 0.5,
             record_interval: 100,
             stop_drop_fraction: 0.7,
             stop_min_strain_past_peak: 0.002,
