@@ -64,6 +64,27 @@ pub struct EngineConfig {
     pub thickness: f64,
 }
 
+/// Largest overlap, as a fraction of the smaller radius of the pair, before the state
+/// is called unstable.
+pub const MAX_OVERLAP_RATIO: f64 = 0.5;
+
+/// What went wrong with the numerical state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FaultKind {
+    /// Kinetic energy, forces or displacements became NaN or infinite.
+    NonFinite,
+    /// Two discs overlap by this fraction of the smaller radius.
+    Overlap(f64),
+}
+
+/// The first bad step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fault {
+    /// Engine step (counted from the engine's creation) after which it was seen.
+    pub step: u64,
+    pub kind: FaultKind,
+}
+
 /// A bond that failed.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct BreakEvent {
@@ -131,6 +152,10 @@ pub struct Engine {
     /// Breaks not yet taken by [`Engine::take_breaks`].
     pub breaks: Vec<BreakEvent>,
     pub stats: StepStats,
+    /// The first step at which the state went bad, checked after every step at no
+    /// extra cost (from the sums the step forms anyway): non-finite kinetic energy
+    /// or force ratio, or an overlap above [`MAX_OVERLAP_RATIO`] of a radius.
+    pub fault: Option<Fault>,
     /// Smallest mean contact force the force ratio divides by: the force of an
     /// overlap of 1e-9 of the smallest radius. Keeps the ratio meaningful for an
     /// unloaded sample (no gravity, no load), where all forces are round-off.
@@ -169,6 +194,7 @@ impl Engine {
             time: 0.0,
             breaks: Vec::new(),
             stats: StepStats::default(),
+            fault: None,
             needs_rebuild: true,
             contact_sums: Vec::new(),
             particle_sums: Vec::new(),
@@ -279,12 +305,33 @@ impl Engine {
             self.walls[w].contacts = psum.wall_touching[w];
         }
         self.needs_rebuild = psum.max_disp_sq > self.search.trigger_sq();
+        if self.fault.is_none() {
+            let st = &self.stats;
+            if !(st.kinetic_energy.is_finite()
+                && st.force_ratio.is_finite()
+                && psum.max_disp_sq.is_finite())
+            {
+                self.fault = Some(Fault {
+                    step: self.step,
+                    kind: FaultKind::NonFinite,
+                });
+            } else if !(st.max_overlap_ratio <= MAX_OVERLAP_RATIO) {
+                self.fault = Some(Fault {
+                    step: self.step,
+                    kind: FaultKind::Overlap(st.max_overlap_ratio),
+                });
+            }
+        }
     }
 
     /// Runs `n` steps.
+    /// Runs `n` steps, or fewer if the state goes bad (see [`Engine::fault`]).
     pub fn run(&mut self, n: u64) {
         for _ in 0..n {
             self.step();
+            if self.fault.is_some() {
+                break;
+            }
         }
     }
 

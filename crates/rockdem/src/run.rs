@@ -99,35 +99,42 @@ pub enum RunError {
     Cancelled { stage: Stage, step: u64 },
 }
 
-/// Largest overlap, as a fraction of the smaller radius, before a run is called unstable.
-pub const MAX_OVERLAP_RATIO: f64 = 0.5;
+pub use crate::engine::MAX_OVERLAP_RATIO;
 
-/// Checks the state for signs of numerical instability: non-finite positions or
-/// velocities, or an overlap above [`MAX_OVERLAP_RATIO`] of a radius.
+/// Turns the engine's fault (if any), or a non-finite state, into a diagnosis naming
+/// the step and the likely cause. `stage_start` is the engine step at which the
+/// stage began, so the step is reported within the stage.
 pub fn check_health(engine: &Engine, stage: Stage, stage_step: u64) -> Result<(), RunError> {
     let hint = "the time step is probably too large for the stiffnesses: lower time.dt_factor \
                 (or time.dt), or bring contact.kn_tension, kt_ratio and walls.stiffness_ratio \
                 closer to contact.kn_compression; a very fast platen (loading.platen_velocity) \
                 has the same effect";
-    if engine.has_non_finite_state() || !engine.stats.kinetic_energy.is_finite() {
-        return Err(RunError::Unstable {
+    // the fault step, counted within the stage
+    let at = |fault_step: u64| stage_step.saturating_sub(engine.step.saturating_sub(fault_step));
+    let fault = engine.fault.or_else(|| {
+        engine
+            .has_non_finite_state()
+            .then_some(crate::engine::Fault {
+                step: engine.step,
+                kind: crate::engine::FaultKind::NonFinite,
+            })
+    });
+    match fault {
+        None => Ok(()),
+        Some(f) => Err(RunError::Unstable {
             stage,
-            step: stage_step,
-            diagnosis: "positions or velocities became NaN or infinite".into(),
+            step: at(f.step),
+            diagnosis: match f.kind {
+                crate::engine::FaultKind::NonFinite => {
+                    "positions or velocities became NaN or infinite".to_string()
+                }
+                crate::engine::FaultKind::Overlap(r) => format!(
+                    "two discs overlap by {:.0} % of a radius (limit {:.0} %)",
+                    100.0 * r,
+                    100.0 * MAX_OVERLAP_RATIO
+                ),
+            },
             hint: hint.into(),
-        });
+        }),
     }
-    if engine.stats.max_overlap_ratio > MAX_OVERLAP_RATIO {
-        return Err(RunError::Unstable {
-            stage,
-            step: stage_step,
-            diagnosis: format!(
-                "two discs overlap by {:.0} % of a radius (limit {:.0} %)",
-                100.0 * engine.stats.max_overlap_ratio,
-                100.0 * MAX_OVERLAP_RATIO
-            ),
-            hint: hint.into(),
-        });
-    }
-    Ok(())
 }

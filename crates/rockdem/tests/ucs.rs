@@ -129,3 +129,62 @@ fn deposition_step_cap_is_an_error() {
         other => panic!("expected NotSettled, got {other:?}"),
     }
 }
+
+/// A bonded lattice, slightly shaken, with time step `dt_factor` times sqrt(m/k).
+fn shaken_lattice(dt_factor: f64) -> rockdem::engine::Engine {
+    let mut p = small();
+    p.sample.kind = SampleKind::Triangular;
+    p.sample.columns = 12;
+    p.sample.rows = 12;
+    p.gravity.g = 0.0;
+    p.damping.model = rockdem::params::DampingModel::None;
+    let discs = rockdem::sample::triangular(&p);
+    let mut cfg = rockdem::sample::test_config(&p);
+    let m = p.sample.density * std::f64::consts::PI * p.sample.radius_max.powi(2);
+    cfg.dt = dt_factor * (m / p.contact.kn_compression).sqrt();
+    let mut e = rockdem::engine::Engine::new(
+        rockdem::particles::Particles::from_discs(&discs, p.sample.density, 1.0),
+        cfg,
+    );
+    e.bond_all();
+    for (k, v) in e.particles.vx.iter_mut().enumerate() {
+        *v = if k % 2 == 0 { 0.01 } else { -0.01 };
+    }
+    e
+}
+
+#[test]
+fn a_time_step_beyond_the_stability_bound_is_caught_within_steps() {
+    // 1.5 sqrt(m/k) is well past the bound (0.577): the state blows up exponentially
+    let mut e = shaken_lattice(1.5);
+    e.run(100_000);
+    let f = e.fault.expect("the blow-up is detected");
+    assert_eq!(e.step, f.step, "the run stops at the faulty step");
+    assert!(f.step < 500, "caught after {} steps", f.step);
+    assert!(matches!(
+        f.kind,
+        rockdem::engine::FaultKind::Overlap(_) | rockdem::engine::FaultKind::NonFinite
+    ));
+    let err = rockdem::run::check_health(&e, Stage::Load, e.step)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("time step") && err.contains(&format!("step {}", f.step)),
+        "{err}"
+    );
+    // the same lattice at the default factor runs clean
+    let mut ok = shaken_lattice(0.2);
+    ok.run(5_000);
+    assert!(ok.fault.is_none());
+}
+
+#[test]
+fn a_non_finite_state_is_caught_at_the_next_step() {
+    let mut e = shaken_lattice(0.2);
+    e.run(10);
+    e.particles.vx[7] = f64::NAN;
+    e.run(1000);
+    let f = e.fault.expect("NaN is detected");
+    assert_eq!(f.step, 11);
+    assert_eq!(f.kind, rockdem::engine::FaultKind::NonFinite);
+}
