@@ -315,7 +315,7 @@ impl Engine {
                     step: self.step,
                     kind: FaultKind::NonFinite,
                 });
-            } else if !(st.max_overlap_ratio <= MAX_OVERLAP_RATIO) {
+            } else if st.max_overlap_ratio.is_nan() || st.max_overlap_ratio > MAX_OVERLAP_RATIO {
                 self.fault = Some(Fault {
                     step: self.step,
                     kind: FaultKind::Overlap(st.max_overlap_ratio),
