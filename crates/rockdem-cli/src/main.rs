@@ -2,8 +2,13 @@
 //! configurations, shows progress, and writes result files.
 
 mod bench;
+mod capture;
 mod output;
+mod pictures;
 mod progress;
+mod render;
+mod snapshot;
+mod vtk;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -42,6 +47,20 @@ pub struct RunArgs {
     threads: Option<usize>,
 }
 
+/// What `rockdem ucs` stores and draws besides its result files.
+#[derive(clap::Args, Clone, Debug)]
+pub struct PictureArgs {
+    /// Write ParaView files (OUT/vtk/*.vtu, *.pvd) every N recorded points and at the end
+    #[arg(long, value_name = "N", value_parser = parse_every)]
+    vtk_every: Option<u64>,
+    /// Store the state in OUT/snapshots.bin every K recorded points (and at the peak and the end)
+    #[arg(long, value_name = "K", default_value_t = 20, value_parser = parse_every)]
+    snapshot_every: u64,
+    /// Draw one picture per stored state into OUT/frames/ (for a video)
+    #[arg(long)]
+    animate: bool,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Run one unconfined compression test (default: the paper's Table 1)
@@ -51,6 +70,20 @@ enum Command {
         /// Output directory
         #[arg(long, default_value = "ucs-out")]
         out: PathBuf,
+        #[command(flatten)]
+        pictures: PictureArgs,
+    },
+    /// Draw a state stored by `rockdem ucs` (DIR/snapshots.bin) coloured by a field
+    Render {
+        /// Results directory of `rockdem ucs`
+        dir: PathBuf,
+        /// Strain of the state: dimensionless (0.005), in percent (0.5%), `peak` or `end`;
+        /// the nearest stored state is drawn
+        #[arg(long, value_name = "X", allow_negative_numbers = true)]
+        at_strain: String,
+        /// Colour field: syy, sxx, sxy (stress, MPa), speed, displacement, broken
+        #[arg(long, value_name = "F", default_value = "syy")]
+        field: String,
     },
     /// Print the complete default configuration as commented TOML
     Config,
@@ -115,6 +148,14 @@ impl From<anyhow::Error> for Failure {
     }
 }
 
+/// A count of recorded points: a whole number of at least 1.
+fn parse_every(s: &str) -> Result<u64, String> {
+    s.parse::<u64>()
+        .ok()
+        .filter(|&v| v >= 1)
+        .ok_or_else(|| format!("{s}: must be a whole number of recorded points, at least 1"))
+}
+
 fn parse_seed(s: &str) -> Result<u64, String> {
     s.parse::<u64>()
         .ok()
@@ -166,28 +207,49 @@ pub fn init_threads(threads: Option<usize>) -> Result<usize, Failure> {
     Ok(n)
 }
 
-fn run_ucs(run: &RunArgs, out: &Path) -> Result<(), Failure> {
+fn run_ucs(run: &RunArgs, out: &Path, pics: &PictureArgs) -> Result<(), Failure> {
     let params = resolve_params(run)?;
     let threads = init_threads(run.threads)?;
     // Fail on an unwritable output path before any work is done.
     let staging = output::Staging::new(out)?;
     let started = std::time::Instant::now();
-    let mut obs = progress::Bars::new();
+    let settings = capture::Settings {
+        snapshot_every: pics.snapshot_every,
+        vtk_every: pics.vtk_every,
+    };
+    let mut obs = capture::Recorder::new(progress::Bars::new(), settings, &staging)?;
     let result = rockdem::ucs::run(&params, &mut obs);
-    obs.finish();
-    let result = result?;
+    obs.finish_bars();
+    // A frame that could not be written stops the run: say so rather than "cancelled".
+    let captured = obs.finish();
+    let result = match result {
+        Ok(r) => r,
+        Err(e) => return Err(captured.err().unwrap_or_else(|| e.into())),
+    };
+    let captured = captured?;
     let wall = started.elapsed().as_secs_f64();
     let summary = output::summary(&params, &result, wall, threads);
     output::write_ucs(&staging, &params, &result, &summary)?;
+    let drawing = std::time::Instant::now();
+    let vtk_frames = captured.vtk_frames();
+    let capturing = captured.busy_s;
+    let written = pictures::write_all(&staging, &params, &result, captured, pics.animate)?;
+    let drawing = drawing.elapsed().as_secs_f64();
     staging.commit()?;
     output::print_summary(&summary, out);
+    output::print_pictures(out, capturing, drawing, vtk_frames, written.frames);
     Ok(())
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.command {
-        Command::Ucs { run, out } => run_ucs(&run, &out),
+        Command::Ucs { run, out, pictures } => run_ucs(&run, &out, &pictures),
+        Command::Render {
+            dir,
+            at_strain,
+            field,
+        } => pictures::render_command(&dir, &at_strain, &field),
         Command::Config => {
             print!("{}", Params::commented_default());
             Ok(())

@@ -68,13 +68,30 @@ impl Staging {
         })
     }
 
-    /// Writes one file into the staging directory.
+    /// Writes one file into the staging directory (`name` may name a
+    /// subdirectory made by [`Staging::create_dir`]) and syncs it to disk.
     pub fn write(&self, name: &str, bytes: &[u8]) -> Result<(), Failure> {
+        let f = self.create(name, bytes)?;
+        f.sync_all().map_err(|e| io_fail(&self.dir.join(name), e))
+    }
+
+    /// Like [`Staging::write`] without the sync, for the many frame files of a
+    /// run (the commit's rename still shows them only complete).
+    pub fn write_unsynced(&self, name: &str, bytes: &[u8]) -> Result<(), Failure> {
+        self.create(name, bytes).map(drop)
+    }
+
+    fn create(&self, name: &str, bytes: &[u8]) -> Result<fs::File, Failure> {
         let path = self.dir.join(name);
         let mut f = fs::File::create(&path).map_err(|e| io_fail(&path, e))?;
         f.write_all(bytes).map_err(|e| io_fail(&path, e))?;
-        f.sync_all().map_err(|e| io_fail(&path, e))?;
-        Ok(())
+        Ok(f)
+    }
+
+    /// Makes the subdirectory `name` of the staging directory.
+    pub fn create_dir(&self, name: &str) -> Result<(), Failure> {
+        let path = self.dir.join(name);
+        fs::create_dir_all(&path).map_err(|e| io_fail(&path, e))
     }
 
     /// Replaces `target` by the staged directory.
@@ -125,7 +142,7 @@ pub fn config_hash(params: &Params) -> String {
 }
 
 /// The provenance line every CSV file starts with.
-fn provenance(params: &Params) -> String {
+pub fn provenance(params: &Params) -> String {
     format!(
         "# rockdem {}; seed {}; config {} (full configuration in config.toml)\n",
         rockdem::VERSION,
@@ -418,4 +435,26 @@ pub fn print_summary(s: &Value, out: &Path) {
         s["wall_seconds"].as_f64().unwrap_or(f64::NAN)
     );
     println!("  results in {}/", out.display());
+}
+
+/// The lines after the summary: pictures, ParaView files, animation frames.
+/// `capturing`: seconds spent capturing states during the run; `drawing`: after it.
+pub fn print_pictures(out: &Path, capturing: f64, drawing: f64, vtk_frames: usize, frames: usize) {
+    let dir = out.display();
+    println!("  pictures    curve.png, sample_peak.png, sample_end.png, cracks.png, rose.png");
+    println!(
+        "              (capture during the run {capturing:.2} s, drawing after it {drawing:.2} s);"
+    );
+    println!("              `rockdem render {dir} --at-strain X --field F` draws any stored state");
+    if vtk_frames > 0 {
+        println!(
+            "  ParaView    {vtk_frames} frames: open {dir}/vtk/particles.pvd, bonds.pvd, platens.pvd"
+        );
+    }
+    if frames > 0 {
+        println!("  animation   {frames} frames in {dir}/frames/; join them with");
+        println!(
+            "              cd {dir} && ffmpeg -framerate 10 -i frames/frame_%05d.png -pix_fmt yuv420p cracks.mp4"
+        );
+    }
 }
