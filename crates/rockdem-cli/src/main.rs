@@ -8,6 +8,7 @@ mod pictures;
 mod progress;
 mod render;
 mod snapshot;
+mod study;
 mod vtk;
 
 use anyhow::Result;
@@ -87,6 +88,9 @@ enum Command {
     },
     /// Print the complete default configuration as commented TOML
     Config,
+    /// Run a parameter study (default: the paper's 400 runs); plan, run-case,
+    /// slurm and report for clusters and partial studies
+    Study(study::StudyArgs),
     /// Measure the speed of the engine (ns per particle-step)
     Bench {
         /// Print one JSON object instead of a table
@@ -250,6 +254,7 @@ fn main() -> ExitCode {
             at_strain,
             field,
         } => pictures::render_command(&dir, &at_strain, &field),
+        Command::Study(args) => study::main(args),
         Command::Config => {
             print!("{}", Params::commented_default());
             Ok(())

@@ -205,7 +205,8 @@ pub fn summary(params: &Params, r: &UcsResult, wall_seconds: f64, threads: usize
     })
 }
 
-fn curve_csv(params: &Params, r: &UcsResult) -> Result<Vec<u8>, Failure> {
+/// `curve.csv` of a run, with its provenance line.
+pub fn curve_csv(params: &Params, r: &UcsResult) -> Result<Vec<u8>, Failure> {
     let mut out = provenance(params).into_bytes();
     {
         let mut w = csv::Writer::from_writer(&mut out);

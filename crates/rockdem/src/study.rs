@@ -295,6 +295,14 @@ pub fn trends(
             }
         }
         for (others, xs, ys) in groups {
+            // a parabola needs three distinct x: fall back to a line with two
+            let mut distinct = xs.clone();
+            distinct.sort_by(f64::total_cmp);
+            distinct.dedup();
+            let degree = degree.min(distinct.len().saturating_sub(1));
+            if degree == 0 {
+                continue;
+            }
             if let Some(fit) = poly_fit(&xs, &ys, degree) {
                 let fixed = spec
                     .vary

@@ -1,0 +1,764 @@
+//! `rockdem study`: the run store, the parallel runner and the aggregates of a
+//! parameter study (the grid itself is `rockdem::study`).
+//!
+//! Layout of a study directory:
+//!
+//! ```text
+//! DIR/study.toml                 the resolved study (a rerun with another one is refused)
+//! DIR/packings/<fingerprint>.toml  one deposited packing per realization (checked on load)
+//! DIR/runs/<case-id>/summary.json, curve.csv   one finished run, written atomically
+//! DIR/results.csv, summary.csv, fits.csv, curves/<combination>.csv   aggregates
+//! ```
+//!
+//! A run directory appears only when complete (staging directory + rename), so a
+//! study killed at any moment loses at most the runs in flight, and rerunning the same
+//! command skips every finished run.
+
+use crate::output::{self, Staging};
+use crate::Failure;
+use rockdem::params::Params;
+use rockdem::particles::Disc;
+use rockdem::run::Silent;
+use rockdem::study::{
+    average_curves, fingerprint, mean_se, packing_params, trends, Case, StudySpec,
+};
+use serde_json::Value;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// The small study for tests and first contact: a few hundred discs, 2 x 2 x 2, two
+/// realizations.
+pub fn smoke() -> StudySpec {
+    StudySpec::from_toml(
+        r#"
+realizations = 2
+[base.sample]
+particles = 300
+width = 300.0
+height = 600.0
+[base.loading]
+platen_velocity = 1.0
+[vary]
+"contact.kt_ratio" = [0.5, 1.0]
+"contact.dcrit_ratio" = [0.01, 0.05]
+"contact.mu" = [0.1, 0.5]
+"#,
+    )
+    .expect("the smoke study is valid")
+}
+
+/// The study's text form, stored in DIR/study.toml.
+pub fn spec_toml(spec: &StudySpec) -> String {
+    let mut vary = toml::Table::new();
+    for (k, v) in &spec.vary {
+        vary.insert(k.clone(), toml::Value::Array(v.clone()));
+    }
+    let mut doc = toml::Table::new();
+    doc.insert(
+        "realizations".into(),
+        toml::Value::Integer(spec.realizations as i64),
+    );
+    doc.insert(
+        "base".into(),
+        toml::Value::try_from(&spec.base).expect("params serialize"),
+    );
+    doc.insert("vary".into(), toml::Value::Table(vary));
+    format!(
+        "# rockdem {} study; `rockdem study --config study.toml --out DIR` reruns it\n{}",
+        rockdem::VERSION,
+        toml::to_string(&doc).expect("a table serializes")
+    )
+}
+
+fn io(path: &Path, e: std::io::Error) -> Failure {
+    Failure {
+        code: 1,
+        message: format!("{}: {e}", path.display()),
+    }
+}
+
+/// Writes `bytes` to `path` atomically (temporary file in the same directory, then rename).
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
+    let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
+    fs::write(&tmp, bytes).map_err(|e| io(&tmp, e))?;
+    fs::rename(&tmp, path).map_err(|e| io(path, e))
+}
+
+/// Opens (or creates) a study directory for `spec`; refuses a directory made by
+/// another study, or a path that is a file.
+pub fn open_dir(dir: &Path, spec: &StudySpec) -> Result<(), Failure> {
+    if dir.exists() && !dir.is_dir() {
+        return Err(Failure::bad_input(format!(
+            "study directory {} exists and is not a directory",
+            dir.display()
+        )));
+    }
+    fs::create_dir_all(dir.join("runs"))
+        .and_then(|_| fs::create_dir_all(dir.join("packings")))
+        .map_err(|e| {
+            Failure::bad_input(format!(
+                "study directory {} cannot be written: {e}",
+                dir.display()
+            ))
+        })?;
+    let path = dir.join("study.toml");
+    let text = spec_toml(spec);
+    match fs::read_to_string(&path) {
+        Ok(old) => {
+            let old_spec = StudySpec::from_toml(&old).map_err(|e| {
+                Failure::bad_input(format!(
+                    "{} is corrupt ({e}); move it away to start anew",
+                    path.display()
+                ))
+            })?;
+            if old_spec != *spec {
+                return Err(Failure::bad_input(format!(
+                    "{} holds a different study; use another --out, or delete the directory to start anew",
+                    dir.display()
+                )));
+            }
+            Ok(())
+        }
+        Err(_) => write_atomic(&path, text.as_bytes()),
+    }
+}
+
+#[derive(serde::Serialize, serde::Deserialize)]
+struct PackingFile {
+    version: String,
+    fingerprint: String,
+    /// The configuration the packing was made from.
+    params: Params,
+    deposition_steps: u64,
+    discs: Vec<Disc>,
+}
+
+/// The packing of `p`, from the cache or made now (and cached). A cached packing
+/// whose recorded configuration does not match is an error, never silently used.
+pub fn packing(dir: &Path, p: &Params) -> Result<(Vec<Disc>, u64), Failure> {
+    let pp = packing_params(p);
+    let fp = fingerprint(&pp);
+    let path = dir.join("packings").join(format!("{fp}.toml"));
+    if let Ok(text) = fs::read_to_string(&path) {
+        let f: PackingFile = toml::from_str(&text).map_err(|e| {
+            Failure::bad_input(format!(
+                "cached packing {} is corrupt ({}); delete it to make it anew",
+                path.display(),
+                e.message()
+            ))
+        })?;
+        if f.params != pp || f.fingerprint != fp {
+            return Err(Failure::bad_input(format!(
+                "cached packing {} was made from another configuration; delete it to make it anew",
+                path.display()
+            )));
+        }
+        return Ok((f.discs, f.deposition_steps));
+    }
+    let (discs, steps) = rockdem::sample::packing_discs(&pp, &mut Silent)?;
+    let f = PackingFile {
+        version: rockdem::VERSION.into(),
+        fingerprint: fp,
+        params: pp,
+        deposition_steps: steps,
+        discs,
+    };
+    write_atomic(
+        &path,
+        toml::to_string(&f).expect("packing serializes").as_bytes(),
+    )?;
+    Ok((f.discs, f.deposition_steps))
+}
+
+fn run_dir(dir: &Path, case: &Case) -> PathBuf {
+    dir.join("runs").join(&case.id)
+}
+
+/// True if the case has a complete run directory.
+pub fn is_done(dir: &Path, case: &Case) -> bool {
+    run_dir(dir, case).join("summary.json").is_file()
+}
+
+/// Runs one case (making its packing if needed) and stores it atomically.
+pub fn run_case(dir: &Path, case: &Case) -> Result<(), Failure> {
+    if is_done(dir, case) {
+        return Ok(());
+    }
+    let started = std::time::Instant::now();
+    let (discs, dep_steps) = packing(dir, &case.params)?;
+    let sample = rockdem::sample::prepare(&case.params, &discs, dep_steps, &mut Silent)?;
+    let result = rockdem::ucs::run_ucs(&case.params, sample, &mut Silent)?;
+    let mut summary = output::summary(&case.params, &result, started.elapsed().as_secs_f64(), 1);
+    summary["case"] = Value::String(case.id.clone());
+    summary["realization"] = Value::from(case.realization);
+    summary["combination"] = Value::from(case.combination);
+    let staging = Staging::new(&run_dir(dir, case))?;
+    staging.write(
+        "summary.json",
+        serde_json::to_string_pretty(&summary)
+            .expect("json")
+            .as_bytes(),
+    )?;
+    staging.write("curve.csv", &output::curve_csv(&case.params, &result)?)?;
+    staging.commit()
+}
+
+/// Runs every unfinished case on `jobs` threads; one progress bar.
+pub fn run_all(dir: &Path, spec: &StudySpec, jobs: usize) -> Result<(), Failure> {
+    use rayon::prelude::*;
+    let cases = spec.cases();
+    let todo: Vec<&Case> = cases.iter().filter(|c| !is_done(dir, c)).collect();
+    let bar = indicatif::ProgressBar::with_draw_target(
+        Some(cases.len() as u64),
+        indicatif::ProgressDrawTarget::stderr(),
+    );
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "   study [{bar:30}] {pos}/{len} runs, {msg} (elapsed {elapsed}, ETA {eta})",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_position((cases.len() - todo.len()) as u64);
+    let running = AtomicUsize::new(0);
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(jobs)
+        .build()
+        .map_err(|e| Failure::bad_input(format!("cannot start {jobs} jobs: {e}")))?;
+    // Packings first, one per realization, in parallel; then the runs.
+    let mut first: Vec<&Case> = Vec::new();
+    for c in &todo {
+        let fp = fingerprint(&packing_params(&c.params));
+        if !first
+            .iter()
+            .any(|f| fingerprint(&packing_params(&f.params)) == fp)
+        {
+            first.push(c);
+        }
+    }
+    let result: Result<(), Failure> = pool.install(|| {
+        first
+            .par_iter()
+            .try_for_each(|c| packing(dir, &c.params).map(|_| ()))?;
+        todo.par_iter().try_for_each(|c| {
+            running.fetch_add(1, Ordering::SeqCst);
+            bar.set_message(format!("{} running", running.load(Ordering::SeqCst)));
+            let r = run_case(dir, c).map_err(|f| Failure {
+                code: f.code,
+                message: format!("case {}: {}", c.id, f.message),
+            });
+            running.fetch_sub(1, Ordering::SeqCst);
+            bar.inc(1);
+            r
+        })
+    });
+    bar.finish();
+    result
+}
+
+/// One finished run, as read back from its directory.
+struct Run {
+    case: Case,
+    summary: Value,
+    strain: Vec<f64>,
+    stress: Vec<f64>,
+}
+
+fn read_run(dir: &Path, case: &Case) -> Result<Option<Run>, Failure> {
+    let rd = run_dir(dir, case);
+    let Ok(text) = fs::read_to_string(rd.join("summary.json")) else {
+        return Ok(None);
+    };
+    let summary: Value = serde_json::from_str(&text).map_err(|e| {
+        Failure::bad_input(format!(
+            "run file {} is corrupt ({e}); delete the directory {} to rerun it",
+            rd.join("summary.json").display(),
+            rd.display()
+        ))
+    })?;
+    let curve =
+        fs::read_to_string(rd.join("curve.csv")).map_err(|e| io(&rd.join("curve.csv"), e))?;
+    let mut rdr = csv::ReaderBuilder::new()
+        .comment(Some(b'#'))
+        .from_reader(curve.as_bytes());
+    let headers = rdr
+        .headers()
+        .map_err(|e| Failure::bad_input(format!("{}: {e}", rd.display())))?
+        .clone();
+    let col = |name: &str| headers.iter().position(|h| h == name);
+    let (Some(ie), Some(is)) = (col("strain"), col("stress_yy_pa")) else {
+        return Err(Failure::bad_input(format!(
+            "{}: curve.csv lacks strain or stress_yy_pa",
+            rd.display()
+        )));
+    };
+    let (mut strain, mut stress) = (Vec::new(), Vec::new());
+    for rec in rdr.records() {
+        let rec = rec
+            .map_err(|e| Failure::bad_input(format!("{}: corrupt curve.csv: {e}", rd.display())))?;
+        let parse = |i: usize| rec.get(i).and_then(|v| v.parse::<f64>().ok());
+        match (parse(ie), parse(is)) {
+            (Some(e), Some(s)) => {
+                strain.push(e);
+                stress.push(s);
+            }
+            _ => {
+                return Err(Failure::bad_input(format!(
+                    "{}: corrupt curve.csv row",
+                    rd.display()
+                )));
+            }
+        }
+    }
+    Ok(Some(Run {
+        case: case.clone(),
+        summary,
+        strain,
+        stress,
+    }))
+}
+
+fn num(v: &Value) -> Option<f64> {
+    v.as_f64().filter(|x| x.is_finite())
+}
+
+fn cell(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:e}")).unwrap_or_default()
+}
+
+fn value_f64(v: &toml::Value) -> f64 {
+    match v {
+        toml::Value::Float(x) => *x,
+        toml::Value::Integer(i) => *i as f64,
+        toml::Value::Boolean(b) => f64::from(u8::from(*b)),
+        _ => f64::NAN,
+    }
+}
+
+/// Rebuilds every aggregate from the runs present; returns (present, missing).
+pub fn report(dir: &Path, spec: &StudySpec) -> Result<(usize, usize), Failure> {
+    let cases = spec.cases();
+    let mut runs = Vec::new();
+    for c in &cases {
+        if let Some(r) = read_run(dir, c)? {
+            runs.push(r);
+        }
+    }
+    let keys: Vec<&str> = spec.vary.iter().map(|(k, _)| k.as_str()).collect();
+    let head = provenance_line(spec);
+
+    // results.csv: a row per run
+    let mut out = head.clone();
+    let figures = [
+        "youngs_modulus_pa",
+        "e_t50_pa",
+        "e_sec50_pa",
+        "ucs_pa",
+        "peak_strain",
+        "poisson_ratio",
+        "youngs_modulus_mid_pa",
+        "platen_youngs_modulus_pa",
+        "platen_ucs_pa",
+    ];
+    let counts = ["bonds_broken_tensile", "bonds_broken_shear", "steps"];
+    out.push_str(&format!(
+        "case,{},realization,seed,{},{},wall_seconds\n",
+        keys.join(","),
+        figures.join(","),
+        counts.join(",")
+    ));
+    for r in &runs {
+        let vals: Vec<String> = r
+            .case
+            .values
+            .iter()
+            .map(|v| format!("{}", value_f64(v)))
+            .collect();
+        let figs: Vec<String> = figures.iter().map(|f| cell(num(&r.summary[*f]))).collect();
+        let cnts: Vec<String> = counts.iter().map(|f| r.summary[*f].to_string()).collect();
+        out.push_str(&format!(
+            "{},{},{},{},{},{},{}\n",
+            r.case.id,
+            vals.join(","),
+            r.case.realization,
+            r.case.params.sample.seed,
+            figs.join(","),
+            cnts.join(","),
+            cell(num(&r.summary["wall_seconds"]))
+        ));
+    }
+    write_atomic(&dir.join("results.csv"), out.as_bytes())?;
+
+    // summary.csv and averaged curves: per combination
+    let mut out = head.clone();
+    out.push_str(&format!(
+        "combination,{},n,youngs_modulus_mean_pa,youngs_modulus_se_pa,ucs_mean_pa,ucs_se_pa,youngs_modulus_mid_mean_pa,youngs_modulus_mid_se_pa\n",
+        keys.join(",")
+    ));
+    fs::create_dir_all(dir.join("curves")).map_err(|e| io(&dir.join("curves"), e))?;
+    for comb in 0..spec.combinations() {
+        let group: Vec<&Run> = runs.iter().filter(|r| r.case.combination == comb).collect();
+        let Some(first) = cases.iter().find(|c| c.combination == comb) else {
+            continue;
+        };
+        let vals: Vec<String> = first
+            .values
+            .iter()
+            .map(|v| format!("{}", value_f64(v)))
+            .collect();
+        let stat = |f: &str| mean_se(&group.iter().map(|r| num(&r.summary[f])).collect::<Vec<_>>());
+        let pair = |s: Option<(f64, f64, usize)>| match s {
+            Some((m, se, _)) => format!("{m:e},{se:e}"),
+            None => ",".into(),
+        };
+        out.push_str(&format!(
+            "{comb},{},{},{},{},{}\n",
+            vals.join(","),
+            group.len(),
+            pair(stat("youngs_modulus_pa")),
+            pair(stat("ucs_pa")),
+            pair(stat("youngs_modulus_mid_pa"))
+        ));
+        if !group.is_empty() {
+            let max_strain = group
+                .iter()
+                .filter_map(|r| r.strain.last().copied())
+                .fold(0.0, f64::max);
+            let grid: Vec<f64> = (0..=200).map(|k| max_strain * k as f64 / 200.0).collect();
+            let curves: Vec<(Vec<f64>, Vec<f64>)> = group
+                .iter()
+                .map(|r| (r.strain.clone(), r.stress.clone()))
+                .collect();
+            let avg = average_curves(&curves, &grid);
+            let mut c = head.clone();
+            c.push_str("strain,stress_yy_mean_pa,stress_yy_se_pa,n\n");
+            for (g, a) in grid.iter().zip(avg) {
+                if let Some((m, se, n)) = a {
+                    c.push_str(&format!("{g:e},{m:e},{se:e},{n}\n"));
+                }
+            }
+            write_atomic(
+                &dir.join("curves").join(format!("c{comb:03}.csv")),
+                c.as_bytes(),
+            )?;
+        }
+    }
+    write_atomic(&dir.join("summary.csv"), out.as_bytes())?;
+
+    // fits.csv: UCS and E against each varied parameter, the others fixed
+    let mut out = head;
+    out.push_str("response,parameter,fixed,degree,n,c0,c0_se,c1,c1_se,c2,c2_se,r2\n");
+    for response in ["ucs_pa", "youngs_modulus_pa"] {
+        let points: Vec<(Vec<f64>, f64)> = runs
+            .iter()
+            .filter_map(|r| {
+                num(&r.summary[response])
+                    .map(|y| (r.case.values.iter().map(value_f64).collect(), y))
+            })
+            .collect();
+        for t in trends(spec, response, &points, &["contact.mu"]) {
+            let mut coef = Vec::new();
+            for k in 0..3 {
+                match (t.fit.coefficients.get(k), t.fit.stderr.get(k)) {
+                    (Some(c), Some(s)) => coef.push(format!("{c:e},{s:e}")),
+                    _ => coef.push(",".into()),
+                }
+            }
+            out.push_str(&format!(
+                "{},{},{},{},{},{},{:.6}\n",
+                t.response,
+                t.parameter,
+                t.fixed,
+                t.degree,
+                t.fit.n,
+                coef.join(","),
+                t.fit.r2
+            ));
+        }
+    }
+    write_atomic(&dir.join("fits.csv"), out.as_bytes())?;
+    Ok((runs.len(), cases.len() - runs.len()))
+}
+
+fn provenance_line(spec: &StudySpec) -> String {
+    format!(
+        "# rockdem {}; study of {} runs; base config {} (full study in study.toml)\n",
+        rockdem::VERSION,
+        spec.cases().len(),
+        fingerprint(&spec.base)
+    )
+}
+
+/// Reads the study stored in DIR/study.toml.
+pub fn load_dir(dir: &Path) -> Result<StudySpec, Failure> {
+    let path = dir.join("study.toml");
+    let text = fs::read_to_string(&path).map_err(|e| {
+        Failure::bad_input(format!(
+            "{} cannot be read ({e}); run `rockdem study plan` or `rockdem study` first",
+            path.display()
+        ))
+    })?;
+    StudySpec::from_toml(&text).map_err(|e| Failure::bad_input(format!("{}: {e}", path.display())))
+}
+
+/// `rockdem study plan`: the case list, one line per SLURM array index.
+pub fn plan(dir: &Path, spec: &StudySpec) -> Result<usize, Failure> {
+    open_dir(dir, spec)?;
+    let keys: Vec<&str> = spec.vary.iter().map(|(k, _)| k.as_str()).collect();
+    let mut out = provenance_line(spec);
+    out.push_str(&format!("index,case,{},realization,seed\n", keys.join(",")));
+    let cases = spec.cases();
+    for c in &cases {
+        let vals: Vec<String> = c
+            .values
+            .iter()
+            .map(|v| format!("{}", value_f64(v)))
+            .collect();
+        out.push_str(&format!(
+            "{},{},{},{},{}\n",
+            c.index,
+            c.id,
+            vals.join(","),
+            c.realization,
+            c.params.sample.seed
+        ));
+    }
+    write_atomic(&dir.join("cases.csv"), out.as_bytes())?;
+    Ok(cases.len())
+}
+
+/// `rockdem study run-case DIR --index I`: one case, as a SLURM array task runs it.
+/// Tasks that start at once may both make a missing packing; each writes it
+/// atomically, and the two are identical (same configuration, same seed), so the
+/// result does not depend on which rename lands last.
+pub fn run_index(dir: &Path, index: usize) -> Result<String, Failure> {
+    let spec = load_dir(dir)?;
+    let cases = spec.cases();
+    let case = cases.get(index).ok_or_else(|| {
+        Failure::bad_input(format!(
+            "--index = {index}: must be below the number of cases, {}",
+            cases.len()
+        ))
+    })?;
+    run_case(dir, case)?;
+    Ok(case.id.clone())
+}
+
+/// Options of the generated sbatch script.
+pub struct SlurmOptions {
+    pub partition: Option<String>,
+    pub time: String,
+    pub cpus_per_task: usize,
+    pub max_parallel: Option<usize>,
+}
+
+/// `rockdem study slurm`: writes DIR/study.sbatch, an array job with one task per case.
+pub fn slurm_script(dir: &Path, opts: &SlurmOptions) -> Result<PathBuf, Failure> {
+    let spec = load_dir(dir)?;
+    let n = spec.cases().len();
+    let exe = std::env::current_exe()
+        .map_err(|e| Failure::bad_input(format!("cannot locate the rockdem executable: {e}")))?;
+    let dir_abs = fs::canonicalize(dir).map_err(|e| io(dir, e))?;
+    let array = match opts.max_parallel {
+        Some(m) => format!("0-{}%{m}", n - 1),
+        None => format!("0-{}", n - 1),
+    };
+    let mut s = String::from("#!/bin/bash\n");
+    s.push_str("#SBATCH --job-name=rockdem-study\n");
+    s.push_str(&format!("#SBATCH --array={array}\n"));
+    s.push_str(&format!("#SBATCH --time={}\n", opts.time));
+    s.push_str(&format!("#SBATCH --cpus-per-task={}\n", opts.cpus_per_task));
+    if let Some(p) = &opts.partition {
+        s.push_str(&format!("#SBATCH --partition={p}\n"));
+    }
+    s.push_str(&format!(
+        "#SBATCH --output={}/slurm/%A_%a.out\n",
+        dir_abs.display()
+    ));
+    s.push_str(&format!(
+        "# written by rockdem {}; afterwards: rockdem study report {}\n",
+        rockdem::VERSION,
+        dir_abs.display()
+    ));
+    s.push_str("set -euo pipefail\n");
+    s.push_str(&format!(
+        "exec {} study run-case {} --index \"$SLURM_ARRAY_TASK_ID\" --threads {}\n",
+        exe.display(),
+        dir_abs.display(),
+        opts.cpus_per_task
+    ));
+    fs::create_dir_all(dir_abs.join("slurm")).map_err(|e| io(&dir_abs, e))?;
+    let path = dir_abs.join("study.sbatch");
+    write_atomic(&path, s.as_bytes())?;
+    Ok(path)
+}
+
+/// Which built-in study to run.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Preset {
+    /// The paper's 400 runs (Table 1; k_t/k_n x d_crit/a_max x mu; 5 realizations)
+    Paper,
+    /// 300 discs, 2 x 2 x 2, two realizations: a couple of minutes
+    Smoke,
+}
+
+/// Where a study comes from.
+#[derive(clap::Args, Clone, Debug)]
+pub struct SpecArgs {
+    /// Study file: `realizations`, a `[base]` configuration and `[vary]` lists
+    #[arg(long, value_name = "STUDY.toml", conflicts_with = "preset")]
+    config: Option<PathBuf>,
+    /// A built-in study (default: paper)
+    #[arg(long, value_enum)]
+    preset: Option<Preset>,
+}
+
+/// `rockdem study`.
+#[derive(clap::Args, Clone, Debug)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct StudyArgs {
+    #[command(subcommand)]
+    action: Option<Action>,
+    #[command(flatten)]
+    spec: SpecArgs,
+    /// Runs at once (default: all cores)
+    #[arg(long)]
+    jobs: Option<usize>,
+    /// Study directory
+    #[arg(long, default_value = "study-out")]
+    out: PathBuf,
+}
+
+#[derive(clap::Subcommand, Clone, Debug)]
+enum Action {
+    /// Rebuild the aggregates from whatever runs exist (also of a partial study)
+    Report { dir: PathBuf },
+    /// Write the case list (DIR/cases.csv) for a cluster
+    Plan {
+        dir: PathBuf,
+        #[command(flatten)]
+        spec: SpecArgs,
+    },
+    /// Run one case of a planned study (a SLURM array task)
+    RunCase {
+        dir: PathBuf,
+        #[arg(long)]
+        index: usize,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Write an sbatch --array script whose tasks call run-case
+    Slurm {
+        dir: PathBuf,
+        #[arg(long)]
+        partition: Option<String>,
+        #[arg(long, default_value = "02:00:00")]
+        time: String,
+        #[arg(long, default_value_t = 1)]
+        cpus_per_task: usize,
+        #[arg(long)]
+        max_parallel: Option<usize>,
+    },
+}
+
+fn resolve(spec: &SpecArgs) -> Result<StudySpec, Failure> {
+    match (&spec.config, spec.preset) {
+        (Some(path), _) => {
+            let text = fs::read_to_string(path).map_err(|e| {
+                Failure::bad_input(format!("cannot read study file {}: {e}", path.display()))
+            })?;
+            StudySpec::from_toml(&text)
+                .map_err(|e| Failure::bad_input(format!("{}: {e}", path.display())))
+        }
+        (None, Some(Preset::Smoke)) => Ok(smoke()),
+        (None, Some(Preset::Paper) | None) => Ok(StudySpec::paper()),
+    }
+}
+
+fn print_report(dir: &Path, present: usize, missing: usize) {
+    println!(
+        "study {}: {present} runs aggregated, {missing} missing; results.csv, summary.csv, fits.csv, curves/",
+        dir.display()
+    );
+}
+
+/// Entry point of `rockdem study ...`.
+pub fn main(args: StudyArgs) -> Result<(), Failure> {
+    match args.action {
+        None => {
+            let spec = resolve(&args.spec)?;
+            let jobs = match args.jobs {
+                Some(0) => return Err(Failure::bad_input("--jobs = 0: must be at least 1")),
+                Some(j) => j,
+                None => std::thread::available_parallelism()
+                    .map(|n| n.get())
+                    .unwrap_or(1),
+            };
+            open_dir(&args.out, &spec)?;
+            let started = std::time::Instant::now();
+            run_all(&args.out, &spec, jobs)?;
+            let (present, missing) = report(&args.out, &spec)?;
+            print_report(&args.out, present, missing);
+            println!(
+                "wall time {:.1} s on {jobs} jobs",
+                started.elapsed().as_secs_f64()
+            );
+            Ok(())
+        }
+        Some(Action::Report { dir }) => {
+            let spec = load_dir(&dir)?;
+            let (present, missing) = report(&dir, &spec)?;
+            print_report(&dir, present, missing);
+            Ok(())
+        }
+        Some(Action::Plan { dir, spec }) => {
+            let spec = resolve(&spec)?;
+            let n = plan(&dir, &spec)?;
+            println!(
+                "{n} cases in {}/cases.csv (array indices 0-{})",
+                dir.display(),
+                n - 1
+            );
+            Ok(())
+        }
+        Some(Action::RunCase {
+            dir,
+            index,
+            threads,
+        }) => {
+            crate::init_threads(threads.or(Some(1)))?;
+            let id = run_index(&dir, index)?;
+            println!("case {index} ({id}) done");
+            Ok(())
+        }
+        Some(Action::Slurm {
+            dir,
+            partition,
+            time,
+            cpus_per_task,
+            max_parallel,
+        }) => {
+            if cpus_per_task == 0 {
+                return Err(Failure::bad_input(
+                    "--cpus-per-task = 0: must be at least 1",
+                ));
+            }
+            let path = slurm_script(
+                &dir,
+                &SlurmOptions {
+                    partition,
+                    time,
+                    cpus_per_task,
+                    max_parallel,
+                },
+            )?;
+            println!(
+                "wrote {}; submit with: sbatch {}",
+                path.display(),
+                path.display()
+            );
+            Ok(())
+        }
+    }
+}

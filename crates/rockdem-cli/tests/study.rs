@@ -1,0 +1,214 @@
+//! `rockdem study`: the smoke study end to end, resuming after a kill, bad input.
+
+use std::fs;
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+
+fn rockdem(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_rockdem"))
+        .args(args)
+        .output()
+        .expect("run rockdem")
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).to_string()
+}
+
+/// results.csv without the wall-time column (the only one that may differ).
+fn results_without_wall(dir: &Path) -> Vec<String> {
+    let t = fs::read_to_string(dir.join("results.csv")).unwrap();
+    t.lines()
+        .filter(|l| !l.starts_with('#'))
+        .map(|l| {
+            let mut cols: Vec<&str> = l.split(',').collect();
+            cols.pop();
+            cols.join(",")
+        })
+        .collect()
+}
+
+#[test]
+fn smoke_study_survives_a_kill_and_matches_an_uninterrupted_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let whole = tmp.path().join("whole");
+    let out = rockdem(&[
+        "study",
+        "--preset",
+        "smoke",
+        "--jobs",
+        "2",
+        "--out",
+        whole.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stdout).contains("16 runs aggregated, 0 missing"),
+        "{}",
+        text(&out.stdout)
+    );
+    let rows = results_without_wall(&whole);
+    assert_eq!(rows.len(), 17, "header + 16 runs");
+    let summary = fs::read_to_string(whole.join("summary.csv")).unwrap();
+    assert_eq!(
+        summary.lines().filter(|l| !l.starts_with('#')).count(),
+        9,
+        "header + 8 combinations"
+    );
+    let fits = fs::read_to_string(whole.join("fits.csv")).unwrap();
+    assert!(
+        fits.contains("ucs_pa,contact.mu") && fits.contains("youngs_modulus_pa,contact.kt_ratio")
+    );
+    assert!(whole.join("curves/c000.csv").is_file());
+    assert_eq!(
+        fs::read_dir(whole.join("packings")).unwrap().count(),
+        2,
+        "one packing per realization"
+    );
+
+    // kill a second study mid-way, then resume it
+    let killed = tmp.path().join("killed");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_rockdem"))
+        .args([
+            "study",
+            "--preset",
+            "smoke",
+            "--jobs",
+            "2",
+            "--out",
+            killed.to_str().unwrap(),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    loop {
+        let done = fs::read_dir(killed.join("runs"))
+            .map(|d| d.count())
+            .unwrap_or(0);
+        if done >= 4 || t0.elapsed().as_secs() > 600 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let out = rockdem(&["study", "report", killed.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stdout).contains("missing"),
+        "{}",
+        text(&out.stdout)
+    );
+    let out = rockdem(&[
+        "study",
+        "--preset",
+        "smoke",
+        "--jobs",
+        "2",
+        "--out",
+        killed.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert_eq!(
+        results_without_wall(&killed),
+        rows,
+        "same results as the uninterrupted study"
+    );
+    // no staging directories left behind by the finished study
+    for e in fs::read_dir(killed.join("runs")).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().to_string();
+        assert!(name.starts_with('c'), "stray {name}");
+    }
+
+    // a different study into the same directory is refused, nothing lost
+    let out = rockdem(&[
+        "study",
+        "--preset",
+        "paper",
+        "--out",
+        whole.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("different study"),
+        "{}",
+        text(&out.stderr)
+    );
+    assert_eq!(results_without_wall(&whole), rows);
+
+    // a corrupt run file is named when found
+    fs::write(whole.join("runs/c000-r0/summary.json"), b"{ not json").unwrap();
+    let out = rockdem(&["study", "report", whole.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("c000-r0") && text(&out.stderr).contains("corrupt"));
+}
+
+#[test]
+fn bad_study_files_are_clear_errors() {
+    let tmp = tempfile::tempdir().unwrap();
+    let cases = [
+        ("[vary]\n\"contact.muu\" = [0.1]\n", "contact.mu"),
+        ("[vary]\n\"contact.mu\" = []\n", "non-empty"),
+        ("realizations = 0\n", "study.realizations"),
+        ("[vary]\n\"contact.mu\" = [\"a\"]\n", "contact.mu"),
+    ];
+    for (i, (body, needle)) in cases.iter().enumerate() {
+        let f = tmp.path().join(format!("s{i}.toml"));
+        fs::write(&f, body).unwrap();
+        let dir = tmp.path().join(format!("d{i}"));
+        let out = rockdem(&[
+            "study",
+            "--config",
+            f.to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        assert_eq!(out.status.code(), Some(2), "{body}");
+        assert!(
+            text(&out.stderr).contains(needle),
+            "{body}: {}",
+            text(&out.stderr)
+        );
+        assert!(!dir.exists(), "nothing written for a bad study");
+    }
+    let file = tmp.path().join("afile");
+    fs::write(&file, b"x").unwrap();
+    let out = rockdem(&[
+        "study",
+        "--preset",
+        "smoke",
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("not a directory"));
+}
+
+#[test]
+fn plan_run_case_and_slurm_script() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("s");
+    let d = dir.to_str().unwrap();
+    let out = rockdem(&["study", "plan", d, "--preset", "smoke"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let cases = fs::read_to_string(dir.join("cases.csv")).unwrap();
+    assert_eq!(cases.lines().filter(|l| !l.starts_with('#')).count(), 17);
+    let out = rockdem(&["study", "run-case", d, "--index", "3"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(dir.join("runs/c001-r1/summary.json").is_file());
+    let out = rockdem(&["study", "run-case", d, "--index", "99"]);
+    assert_eq!(out.status.code(), Some(2));
+    let out = rockdem(&["study", "slurm", d, "--max-parallel", "4"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let script = fs::read_to_string(dir.join("study.sbatch")).unwrap();
+    assert!(script.contains("#SBATCH --array=0-15%4"));
+    assert!(script.contains("study run-case") && script.contains("$SLURM_ARRAY_TASK_ID"));
+    let out = rockdem(&["study", "report", d]);
+    assert!(
+        text(&out.stdout).contains("1 runs aggregated, 15 missing"),
+        "{}",
+        text(&out.stdout)
+    );
+}
