@@ -180,20 +180,64 @@ pub fn is_done(dir: &Path, case: &Case) -> bool {
     run_dir(dir, case).join("summary.json").is_file()
 }
 
-/// Runs one case (making its packing if needed) and stores it atomically.
-pub fn run_case(dir: &Path, case: &Case) -> Result<(), Failure> {
+/// Removes what a killed process left of this case: its staging directories
+/// (`runs/.<id>.partial-<pid>`). A case runs in one process at a time.
+fn remove_stale_staging(dir: &Path, case: &Case) {
+    let prefix = format!(".{}.partial-", case.id);
+    if let Ok(entries) = fs::read_dir(dir.join("runs")) {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(&prefix) {
+                let _ = fs::remove_dir_all(e.path());
+            }
+        }
+    }
+}
+
+/// Which runs of a study also get VTK frames and pictures.
+#[derive(Debug, Clone, Default)]
+pub struct Visuals {
+    /// Case ids (`c012-r3`).
+    pub cases: Vec<String>,
+    /// A VTK frame every this many recorded points.
+    pub vtk_every: u64,
+}
+
+/// Runs one case (making its packing if needed) and stores it atomically. Cases
+/// named in `visuals` also get the VTK frames and pictures of `rockdem ucs`.
+pub fn run_case(dir: &Path, case: &Case, visuals: &Visuals) -> Result<(), Failure> {
     if is_done(dir, case) {
         return Ok(());
     }
     let started = std::time::Instant::now();
     let (discs, dep_steps) = packing(dir, &case.params)?;
-    let sample = rockdem::sample::prepare(&case.params, &discs, dep_steps, &mut Silent)?;
-    let result = rockdem::ucs::run_ucs(&case.params, sample, &mut Silent)?;
+    remove_stale_staging(dir, case);
+    let staging = Staging::new(&run_dir(dir, case))?;
+    let (result, captured) = if visuals.cases.contains(&case.id) {
+        let settings = crate::capture::Settings {
+            snapshot_every: 20,
+            vtk_every: Some(visuals.vtk_every.max(1)),
+        };
+        let mut obs =
+            crate::capture::Recorder::new(crate::progress::Bars::hidden(), settings, &staging)?;
+        let sample = rockdem::sample::prepare(&case.params, &discs, dep_steps, &mut obs)?;
+        let result = rockdem::ucs::run_ucs(&case.params, sample, &mut obs);
+        let captured = obs.finish();
+        let result = match result {
+            Ok(r) => r,
+            Err(e) => return Err(captured.err().unwrap_or_else(|| e.into())),
+        };
+        (result, Some(captured?))
+    } else {
+        let sample = rockdem::sample::prepare(&case.params, &discs, dep_steps, &mut Silent)?;
+        (
+            rockdem::ucs::run_ucs(&case.params, sample, &mut Silent)?,
+            None,
+        )
+    };
     let mut summary = output::summary(&case.params, &result, started.elapsed().as_secs_f64(), 1);
     summary["case"] = Value::String(case.id.clone());
     summary["realization"] = Value::from(case.realization);
     summary["combination"] = Value::from(case.combination);
-    let staging = Staging::new(&run_dir(dir, case))?;
     staging.write(
         "summary.json",
         serde_json::to_string_pretty(&summary)
@@ -201,11 +245,19 @@ pub fn run_case(dir: &Path, case: &Case) -> Result<(), Failure> {
             .as_bytes(),
     )?;
     staging.write("curve.csv", &output::curve_csv(&case.params, &result)?)?;
+    if let Some(captured) = captured {
+        crate::pictures::write_all(&staging, &case.params, &result, captured, false)?;
+    }
     staging.commit()
 }
 
 /// Runs every unfinished case on `jobs` threads; one progress bar.
-pub fn run_all(dir: &Path, spec: &StudySpec, jobs: usize) -> Result<(), Failure> {
+pub fn run_all(
+    dir: &Path,
+    spec: &StudySpec,
+    jobs: usize,
+    visuals: &Visuals,
+) -> Result<(), Failure> {
     use rayon::prelude::*;
     let cases = spec.cases();
     let todo: Vec<&Case> = cases.iter().filter(|c| !is_done(dir, c)).collect();
@@ -244,7 +296,7 @@ pub fn run_all(dir: &Path, spec: &StudySpec, jobs: usize) -> Result<(), Failure>
         todo.par_iter().try_for_each(|c| {
             running.fetch_add(1, Ordering::SeqCst);
             bar.set_message(format!("{} running", running.load(Ordering::SeqCst)));
-            let r = run_case(dir, c).map_err(|f| Failure {
+            let r = run_case(dir, c, visuals).map_err(|f| Failure {
                 code: f.code,
                 message: format!("case {}: {}", c.id, f.message),
             });
@@ -541,7 +593,7 @@ pub fn run_index(dir: &Path, index: usize) -> Result<String, Failure> {
             cases.len()
         ))
     })?;
-    run_case(dir, case)?;
+    run_case(dir, case, &Visuals::default())?;
     Ok(case.id.clone())
 }
 
@@ -628,6 +680,12 @@ pub struct StudyArgs {
     /// Study directory
     #[arg(long, default_value = "study-out")]
     out: PathBuf,
+    /// Also write VTK frames and pictures for this run (a case id such as c000-r0; repeatable)
+    #[arg(long = "vtk-case", value_name = "CASE")]
+    vtk_cases: Vec<String>,
+    /// A VTK frame every N recorded points of the chosen runs
+    #[arg(long, default_value_t = 10)]
+    vtk_every: u64,
 }
 
 #[derive(clap::Subcommand, Clone, Debug)]
@@ -695,9 +753,28 @@ pub fn main(args: StudyArgs) -> Result<(), Failure> {
                     .map(|n| n.get())
                     .unwrap_or(1),
             };
+            let cases = spec.cases();
+            if let Some(bad) = args
+                .vtk_cases
+                .iter()
+                .find(|id| !cases.iter().any(|c| &c.id == *id))
+            {
+                return Err(Failure::bad_input(format!(
+                    "--vtk-case = {bad}: no such case (ids run from {} to {})",
+                    cases[0].id,
+                    cases[cases.len() - 1].id
+                )));
+            }
+            if args.vtk_every == 0 {
+                return Err(Failure::bad_input("--vtk-every = 0: must be at least 1"));
+            }
+            let visuals = Visuals {
+                cases: args.vtk_cases.clone(),
+                vtk_every: args.vtk_every,
+            };
             open_dir(&args.out, &spec)?;
             let started = std::time::Instant::now();
-            run_all(&args.out, &spec, jobs)?;
+            run_all(&args.out, &spec, jobs, &visuals)?;
             let (present, missing) = report(&args.out, &spec)?;
             print_report(&args.out, present, missing);
             println!(

@@ -38,6 +38,10 @@ fn smoke_study_survives_a_kill_and_matches_an_uninterrupted_one() {
         "smoke",
         "--jobs",
         "2",
+        "--vtk-case",
+        "c003-r1",
+        "--vtk-every",
+        "20",
         "--out",
         whole.to_str().unwrap(),
     ]);
@@ -60,6 +64,21 @@ fn smoke_study_survives_a_kill_and_matches_an_uninterrupted_one() {
         fits.contains("ucs_pa,contact.mu") && fits.contains("youngs_modulus_pa,contact.kt_ratio")
     );
     assert!(whole.join("curves/c000.csv").is_file());
+    // the chosen run has its VTK frames and pictures, the others only their record
+    assert!(whole.join("runs/c003-r1/vtk/particles.pvd").is_file());
+    assert!(whole.join("runs/c003-r1/sample_end.png").is_file());
+    assert!(!whole.join("runs/c000-r0/vtk").exists());
+    let out = rockdem(&[
+        "study",
+        "--preset",
+        "smoke",
+        "--vtk-case",
+        "c999-r9",
+        "--out",
+        whole.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("--vtk-case = c999-r9"));
     assert_eq!(
         fs::read_dir(whole.join("packings")).unwrap().count(),
         2,
