@@ -133,12 +133,7 @@ fn io_fail(path: &Path, e: std::io::Error) -> Failure {
 /// FNV-1a 64-bit hash of the resolved configuration text, in hex: a short,
 /// stable fingerprint recorded beside the full configuration.
 pub fn config_hash(params: &Params) -> String {
-    let mut h: u64 = 0xcbf29ce484222325;
-    for b in params.to_toml().bytes() {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x100000001b3);
-    }
-    format!("{h:016x}")
+    rockdem::study::fingerprint(params)
 }
 
 /// The provenance line every CSV file starts with.
