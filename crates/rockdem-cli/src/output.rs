@@ -170,6 +170,7 @@ pub fn summary(params: &Params, r: &UcsResult, wall_seconds: f64, threads: usize
         "peak_strain": a.peak_strain,
         "toe_strain": pa.toe_strain,
         "poisson_ratio": r.paper.poisson_ratio,
+        "platen_poisson_ratio": r.platen.poisson_ratio,
         "youngs_modulus_mid_pa": r.mid_youngs_modulus_pa,
         "platen_youngs_modulus_pa": pa.youngs_modulus_pa,
         "platen_e_t50_pa": pa.e_t50_pa,
