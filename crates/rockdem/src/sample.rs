@@ -286,6 +286,10 @@ fn seat(
     e.set_wall(WallId::Top, top);
     e.wall_mut(WallId::Top).normal_velocity = d.seat_velocity;
     let mut steps = 0;
+    let checkpoint = |e: &Engine, obs: &mut dyn Observer, step: u64| -> Result<(), RunError> {
+        check_health(e, Stage::Deposit, step)?;
+        report(obs, e, Stage::Deposit, step, d.max_steps, 1.0)
+    };
     let cap = |steps: u64, e: &Engine| -> Result<(), RunError> {
         if steps_before + steps >= d.max_steps {
             return Err(RunError::NotSettled {
@@ -308,15 +312,7 @@ fn seat(
         e.run(SEAT_INTERVAL);
         steps += SEAT_INTERVAL;
         if steps % CHECK_INTERVAL == 0 {
-            check_health(e, Stage::Deposit, steps_before + steps)?;
-            report(
-                obs,
-                e,
-                Stage::Deposit,
-                steps_before + steps,
-                d.max_steps,
-                1.0,
-            )?;
+            checkpoint(e, &mut *obs, steps_before + steps)?;
         }
         cap(steps, e)?;
     }
@@ -324,15 +320,7 @@ fn seat(
     loop {
         e.run(CHECK_INTERVAL);
         steps += CHECK_INTERVAL;
-        check_health(e, Stage::Deposit, steps_before + steps)?;
-        report(
-            obs,
-            e,
-            Stage::Deposit,
-            steps_before + steps,
-            d.max_steps,
-            1.0,
-        )?;
+        checkpoint(e, &mut *obs, steps_before + steps)?;
         if e.stats.force_ratio < d.force_ratio_tolerance {
             break;
         }
