@@ -41,7 +41,61 @@ fn time_loading(
     Ok(times[1])
 }
 
-pub fn run(json: bool, threads: Option<usize>, large: usize, steps: u64) -> Result<(), Failure> {
+fn failed(message: String) -> Failure {
+    Failure {
+        code: crate::EXIT_RUN_FAILED,
+        message,
+    }
+}
+
+/// Peak resident memory of this process, bytes (`VmHWM` of /proc/self/status).
+fn peak_resident_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Wall time of the whole default `rockdem ucs` (this executable, a fresh process,
+/// output into a scratch directory that is removed afterwards), s.
+fn time_default_ucs() -> Result<f64, Failure> {
+    let exe = std::env::current_exe()
+        .map_err(|e| failed(format!("cannot find this program's executable: {e}")))?;
+    let dir = std::env::temp_dir().join(format!("rockdem-bench-ucs-{}", std::process::id()));
+    let started = Instant::now();
+    let status = std::process::Command::new(exe)
+        .args(["ucs", "--out"])
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .status();
+    let wall = started.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&dir);
+    match status {
+        Ok(s) if s.success() => Ok(wall),
+        Ok(s) => Err(failed(format!("the default `rockdem ucs` failed ({s})"))),
+        Err(e) => Err(failed(format!("cannot start `rockdem ucs`: {e}"))),
+    }
+}
+
+/// What `rockdem bench` measures.
+pub struct BenchArgs {
+    pub json: bool,
+    pub threads: Option<usize>,
+    pub large: usize,
+    pub steps: u64,
+    /// Also time the whole default `rockdem ucs` (about a minute).
+    pub ucs: bool,
+}
+
+pub fn run(a: BenchArgs) -> Result<(), Failure> {
+    let BenchArgs {
+        json,
+        threads,
+        large,
+        steps,
+        ucs,
+    } = a;
     let all = match threads {
         Some(0) => return Err(Failure::bad_input("--threads = 0: must be at least 1")),
         Some(t) => t,
@@ -54,12 +108,16 @@ pub fn run(json: bool, threads: Option<usize>, large: usize, steps: u64) -> Resu
             "--large = {large}: must be at least 4"
         )));
     }
+    let say = |m: &str| {
+        if !json {
+            eprintln!("{m}");
+        }
+    };
     let p4k = Params::default();
-    if !json {
-        eprintln!("preparing the default 4000-disc sample (deposition, bonding, release) ...");
-    }
+    say("preparing the default 4000-disc sample (deposition, bonding, release) ...");
     let s4k = sample(&p4k)?;
     let ns_4k = time_loading(&s4k, &p4k, 1, steps)?;
+    drop(s4k);
 
     let side = (large as f64).sqrt().ceil() as usize;
     let mut pl = Params::default();
@@ -68,26 +126,36 @@ pub fn run(json: bool, threads: Option<usize>, large: usize, steps: u64) -> Resu
     pl.sample.rows = large.div_ceil(side);
     // no gravity: the lattice is at rest as built, no settling to wait for
     pl.gravity.g = 0.0;
-    if !json {
-        eprintln!(
-            "preparing a bonded triangular lattice of {} discs ...",
-            side * pl.sample.rows
-        );
-    }
+    say(&format!(
+        "preparing a bonded triangular lattice of {} discs ...",
+        side * pl.sample.rows
+    ));
     let sl = sample(&pl)?;
     let n_large = sl.engine.particles.len();
     let ns_large_1 = time_loading(&sl, &pl, 1, steps / 4)?;
     let ns_large_all = time_loading(&sl, &pl, all, steps / 4)?;
-    let out = serde_json::json!({
+    let bytes_per_particle = peak_resident_bytes().map(|b| b as f64 / n_large as f64);
+    drop(sl);
+    let ucs_wall = if ucs {
+        say("timing the whole default `rockdem ucs` ...");
+        Some(time_default_ucs()?)
+    } else {
+        None
+    };
+    // the key names when the large case is a million discs
+    let tag = if n_large >= 1_000_000 { "1m" } else { "large" };
+    let mut out = serde_json::json!({
         "ns_per_particle_step_4k_1t": ns_4k,
         "particles_large": n_large,
-        "ns_per_particle_step_large_1t": ns_large_1,
-        "ns_per_particle_step_large_all": ns_large_all,
         "speedup_large": ns_large_1 / ns_large_all,
         "threads": all,
         "steps": steps,
+        "ucs_default_wall_s": ucs_wall,
         "version": rockdem::VERSION,
     });
+    out[format!("ns_per_particle_step_{tag}_1t")] = ns_large_1.into();
+    out[format!("ns_per_particle_step_{tag}_all")] = ns_large_all.into();
+    out[format!("bytes_per_particle_{tag}")] = bytes_per_particle.into();
     if json {
         println!("{out}");
     } else {
@@ -100,6 +168,12 @@ pub fn run(json: bool, threads: Option<usize>, large: usize, steps: u64) -> Resu
             "  bonded {n_large}-disc lattice, 1 thread     {ns_large_1:8.1} ns / particle-step"
         );
         println!("  bonded {n_large}-disc lattice, {all} threads    {ns_large_all:8.1} ns / particle-step");
+        if let Some(b) = bytes_per_particle {
+            println!("  peak resident memory                      {b:8.1} bytes / particle");
+        }
+        if let Some(w) = ucs_wall {
+            println!("  default `rockdem ucs`, whole              {w:8.1} s");
+        }
     }
     Ok(())
 }

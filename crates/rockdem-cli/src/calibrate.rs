@@ -694,6 +694,7 @@ pub fn main(args: CalibrateArgs) -> Result<(), Failure> {
                     jobs,
                     &Visuals::default(),
                     &format!("point {}", point.index),
+                    false,
                 );
                 if crate::interrupt::requested() {
                     return Err(interrupted(&dir, &format!("during point {}", point.index)));

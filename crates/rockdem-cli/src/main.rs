@@ -120,11 +120,14 @@ enum Command {
         #[arg(long)]
         threads: Option<usize>,
         /// Particles of the large case
-        #[arg(long, default_value_t = 102_400)]
+        #[arg(long, default_value_t = 1_000_000)]
         large: usize,
-        /// Loading steps measured per case
+        /// Loading steps measured per case (a quarter of them for the large case)
         #[arg(long, default_value_t = 2000)]
         steps: u64,
+        /// Skip timing the whole default `rockdem ucs` (about a minute)
+        #[arg(long)]
+        no_ucs: bool,
     },
 }
 
@@ -312,7 +315,14 @@ fn main() -> ExitCode {
             threads,
             large,
             steps,
-        } => bench::run(json, threads, large, steps),
+            no_ucs,
+        } => bench::run(bench::BenchArgs {
+            json,
+            threads,
+            large,
+            steps,
+            ucs: !no_ucs,
+        }),
     };
     interrupt::settle();
     match r {

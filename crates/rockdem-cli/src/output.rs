@@ -369,6 +369,8 @@ pub fn curve_csv(params: &Params, r: &UcsResult) -> Result<Vec<u8>, Failure> {
             "x_max_m",
             "axial_strain_mid",
             "lateral_strain_mid",
+            "platen_velocity_m_s",
+            "force_ratio",
         ])
         .map_err(csv_fail)?;
         for c in &r.curve {
@@ -391,6 +393,8 @@ pub fn curve_csv(params: &Params, r: &UcsResult) -> Result<Vec<u8>, Failure> {
                 fmt(c.x_max_m),
                 fmt(c.axial_strain_mid),
                 fmt(c.lateral_strain_mid),
+                fmt(c.platen_velocity_m_s),
+                fmt(c.force_ratio),
             ])
             .map_err(csv_fail)?;
         }

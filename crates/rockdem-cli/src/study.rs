@@ -165,6 +165,8 @@ struct PackingFile {
     /// The configuration the packing was made from.
     params: Params,
     deposition_steps: u64,
+    /// How many discs follow: a file cut between two of them is still valid TOML.
+    disc_count: usize,
     discs: Vec<Disc>,
 }
 
@@ -183,6 +185,7 @@ pub fn packing(dir: &Path, p: &Params) -> Result<(Vec<Disc>, u64), Failure> {
         fingerprint: fp,
         params: pp,
         deposition_steps: steps,
+        disc_count: discs.len(),
         discs,
     };
     write_atomic(
@@ -215,6 +218,14 @@ pub fn cached_packing(dir: &Path, p: &Params) -> Result<Option<(Vec<Disc>, u64)>
             one_line(e.message())
         ))
     })?;
+    if f.discs.len() != f.disc_count {
+        return Err(Failure::bad_input(format!(
+            "cached packing {} is corrupt (it holds {} of its {} discs); delete it to make it anew",
+            path.display(),
+            f.discs.len(),
+            f.disc_count
+        )));
+    }
     if f.params != pp || f.fingerprint != fp {
         return Err(Failure::bad_input(format!(
             "cached packing {} was made from another configuration; delete it to make it anew",
@@ -230,7 +241,54 @@ fn run_dir(dir: &Path, case: &Case) -> PathBuf {
 
 /// True if the case has a complete run directory.
 pub fn is_done(dir: &Path, case: &Case) -> bool {
-    run_dir(dir, case).join("summary.json").is_file()
+    run_dir(dir, case).join("summary.json").is_file() || failed_path(dir, case).is_file()
+}
+
+/// Where a run that failed (unstable, not settled) keeps its diagnosis:
+/// `runs/<id>.failed.json`. Such a run is done: rerunning it would fail the
+/// same way, bit for bit. Delete the file to try it again (with other settings).
+fn failed_path(dir: &Path, case: &Case) -> PathBuf {
+    dir.join("runs").join(format!("{}.failed.json", case.id))
+}
+
+/// Records a run's failure (a diagnosis, not a crash) so that the study goes on.
+fn record_failure(dir: &Path, case: &Case, f: &Failure) -> Result<(), Failure> {
+    let record = serde_json::json!({
+        "case": case.id,
+        "index": case.index,
+        "error": f.message,
+        "exit_code": f.code,
+        "config": case.params.to_toml(),
+        "version": rockdem::VERSION,
+    });
+    write_atomic(
+        &failed_path(dir, case),
+        serde_json::to_string_pretty(&record)
+            .expect("json")
+            .as_bytes(),
+    )
+}
+
+/// The stored failures of `cases`: (case id, diagnosis).
+fn failures(dir: &Path, cases: &[Case]) -> Vec<(String, String)> {
+    cases
+        .iter()
+        .filter_map(|c| {
+            let text = fs::read_to_string(failed_path(dir, c)).ok()?;
+            let v: Value = serde_json::from_str(&text).ok()?;
+            Some((c.id.clone(), v["error"].as_str().unwrap_or("").to_string()))
+        })
+        .collect()
+}
+
+/// A run that failed on its own (exit code 3: unstable, not settled, empty
+/// sample) is recorded and the study goes on; anything else (a write error, an
+/// interruption) stops it.
+fn keep_going(dir: &Path, case: &Case, r: Result<(), Failure>) -> Result<(), Failure> {
+    match r {
+        Err(f) if f.code == crate::EXIT_RUN_FAILED => record_failure(dir, case, &f),
+        r => r,
+    }
 }
 
 /// Removes what a killed process left of this case: its staging directories
@@ -318,7 +376,7 @@ pub fn run_all(
     jobs: usize,
     visuals: &Visuals,
 ) -> Result<(), Failure> {
-    run_cases(dir, &spec.cases(), jobs, visuals, "study")
+    run_cases(dir, &spec.cases(), jobs, visuals, "study", true)
 }
 
 /// Runs every unfinished case of `cases` (any parameter points: a study's grid, a
@@ -330,6 +388,7 @@ pub fn run_cases(
     jobs: usize,
     visuals: &Visuals,
     label: &str,
+    record_failures: bool,
 ) -> Result<(), Failure> {
     use rayon::prelude::*;
     let todo: Vec<&Case> = cases.iter().filter(|c| !is_done(dir, c)).collect();
@@ -372,6 +431,11 @@ pub fn run_cases(
                 code: f.code,
                 message: format!("case {}: {}", c.id, f.message),
             });
+            let r = if record_failures {
+                keep_going(dir, c, r)
+            } else {
+                r
+            };
             running.fetch_sub(1, Ordering::SeqCst);
             bar.inc(1);
             r
@@ -878,7 +942,14 @@ pub fn run_index(dir: &Path, index: usize) -> Result<String, Failure> {
             cases.len()
         ))
     })?;
-    run_case(dir, case, &Visuals::default())?;
+    let r = run_case(dir, case, &Visuals::default());
+    if let Err(f) = &r {
+        if f.code == crate::EXIT_RUN_FAILED {
+            // stored for `report`; the task still fails so the scheduler shows it
+            record_failure(dir, case, f)?;
+        }
+    }
+    r?;
     Ok(case.id.clone())
 }
 
@@ -1020,11 +1091,39 @@ fn resolve(spec: &SpecArgs) -> Result<StudySpec, Failure> {
     }
 }
 
-fn print_report(dir: &Path, present: usize, missing: usize) {
+/// Prints what `report` built; returns an error (exit code 3) if some runs failed,
+/// after the aggregates of the others are written.
+fn print_report(
+    dir: &Path,
+    spec: &StudySpec,
+    present: usize,
+    missing: usize,
+) -> Result<(), Failure> {
+    let failed = failures(dir, &spec.cases());
+    let missing = missing - failed.len();
+    let failed_part = match failed.len() {
+        0 => String::new(),
+        n => format!("{n} failed, "),
+    };
     println!(
-        "study {}: {present} runs aggregated, {missing} missing; results.csv, summary.csv, fits.csv, curves/",
-        dir.display()
+        "study {}: {present} runs aggregated, {failed_part}{missing} missing; results.csv, summary.csv, fits.csv, curves/",
+        dir.display(),
     );
+    if failed.is_empty() {
+        return Ok(());
+    }
+    for (id, why) in &failed {
+        eprintln!("  {id}: {why}");
+    }
+    Err(Failure {
+        code: crate::EXIT_RUN_FAILED,
+        message: format!(
+            "{} of {} runs failed (diagnoses above and in {}/runs/<case>.failed.json); the aggregates leave them out. Delete such a file to run its case again",
+            failed.len(),
+            spec.cases().len(),
+            dir.display()
+        ),
+    })
 }
 
 /// Reads back every stored run before a study resumes, so that a damaged one
@@ -1091,18 +1190,16 @@ pub fn main(args: StudyArgs) -> Result<(), Failure> {
             run_all(&args.out, &spec, jobs, &visuals)
                 .map_err(|f| interrupted(f, &args.out, &spec))?;
             let (present, missing) = report(&args.out, &spec)?;
-            print_report(&args.out, present, missing);
             println!(
                 "wall time {:.1} s on {jobs} jobs",
                 started.elapsed().as_secs_f64()
             );
-            Ok(())
+            print_report(&args.out, &spec, present, missing)
         }
         Some(Action::Report { dir }) => {
             let spec = load_dir(&dir)?;
             let (present, missing) = report(&dir, &spec)?;
-            print_report(&dir, present, missing);
-            Ok(())
+            print_report(&dir, &spec, present, missing)
         }
         Some(Action::Plan { dir, spec }) => {
             let spec = resolve(&spec)?;

@@ -231,3 +231,85 @@ fn plan_run_case_and_slurm_script() {
         text(&out.stdout)
     );
 }
+
+#[test]
+fn the_paper_preset_numbers_its_cases_the_same_in_the_run_and_in_its_directory() {
+    // `rockdem study --preset paper` runs the cases of the built-in spec; `report`,
+    // `run-case` and a resumed study read the spec back from DIR/study.toml. Both
+    // must give case c076 = (k_t/k_n, d_crit/a_max, mu) = (1, 0.07, 0): the built-in
+    // order of the varied keys (k_t, d_crit, mu; the last fastest) must survive
+    // the file, whose keys a plain TOML table would sort.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("p");
+    let out = rockdem(&["study", "plan", dir.to_str().unwrap(), "--preset", "paper"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let cases = fs::read_to_string(dir.join("cases.csv")).unwrap();
+    let mut lines = cases.lines().filter(|l| !l.starts_with('#'));
+    assert_eq!(
+        lines.next().unwrap(),
+        "index,case,contact.kt_ratio,contact.dcrit_ratio,contact.mu,realization,seed"
+    );
+    let row = lines.find(|l| l.contains(",c076-r0,")).unwrap();
+    // 76 = 4 * (4 * 4) + 3 * 4 + 0, realization 0, seed 1
+    assert_eq!(row, "380,c076-r0,1,0.07,0,0,1");
+    // and the directory is accepted by a study of the same preset (no "different study")
+    let spec = fs::read_to_string(dir.join("study.toml")).unwrap();
+    let kt = spec.find("\"contact.kt_ratio\"").unwrap();
+    let dcrit = spec.find("\"contact.dcrit_ratio\"").unwrap();
+    assert!(kt < dcrit, "{spec}");
+}
+
+#[test]
+fn a_run_that_fails_is_recorded_and_the_study_goes_on() {
+    // The second speed drives the platen 5 km per second into the sample: its
+    // discs overlap by half a radius within a few steps and the health check
+    // stops the run. The study records the diagnosis, finishes the other runs,
+    // aggregates them, and exits with 3; a rerun does not try the failed run again.
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = tmp.path().join("s.toml");
+    fs::write(
+        &spec,
+        "realizations = 1\n[base.sample]\nparticles = 300\nwidth = 350.0\nheight = 700.0\n\
+         [vary]\n\"loading.platen_velocity\" = [1.0, 5000.0]\n",
+    )
+    .unwrap();
+    let dir = tmp.path().join("d");
+    let args = [
+        "study",
+        "--config",
+        spec.to_str().unwrap(),
+        "--jobs",
+        "2",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    for attempt in 0..2 {
+        let out = rockdem(&args);
+        assert_eq!(out.status.code(), Some(3), "attempt {attempt}");
+        assert!(
+            text(&out.stdout).contains("1 runs aggregated, 1 failed, 0 missing"),
+            "{}",
+            text(&out.stdout)
+        );
+        let err = text(&out.stderr);
+        assert!(
+            err.contains("c001-r0")
+                && err.contains("overlaps")
+                && err.contains("1 of 2 runs failed"),
+            "{err}"
+        );
+    }
+    let record = fs::read_to_string(dir.join("runs/c001-r0.failed.json")).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&record).unwrap();
+    assert!(v["error"]
+        .as_str()
+        .unwrap()
+        .contains("unstable during load"));
+    assert!(v["config"]
+        .as_str()
+        .unwrap()
+        .contains("platen_velocity = 5000.0"));
+    assert!(dir.join("runs/c000-r0/summary.json").is_file());
+    let rows = results_without_wall(&dir);
+    assert_eq!(rows.len(), 2, "header + the one run that worked");
+}

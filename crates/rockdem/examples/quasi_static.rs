@@ -52,10 +52,10 @@ fn main() {
         let t = std::time::Instant::now();
         let r = rockdem::ucs::run_ucs(&q, s.clone(), &mut Silent).unwrap();
         if let Ok(dir) = std::env::var("CURVE_DIR") {
-            let mut out = String::from("strain,stress_yy_pa,platen_stress_pa,axial_strain_mid,lateral_strain_mid,broken,kinetic_energy_j,top_force_n,bottom_force_n\n");
+            let mut out = String::from("strain,stress_yy_pa,platen_stress_pa,axial_strain_mid,lateral_strain_mid,broken,kinetic_energy_j,top_force_n,bottom_force_n,velocity,force_ratio\n");
             for c in &r.curve {
                 out.push_str(&format!(
-                    "{},{},{},{},{},{},{},{},{}\n",
+                    "{},{},{},{},{},{},{},{},{},{},{}\n",
                     c.strain,
                     c.stress_yy_pa,
                     c.platen_stress_pa,
@@ -64,7 +64,9 @@ fn main() {
                     c.bonds_broken_tensile + c.bonds_broken_shear,
                     c.kinetic_energy_j,
                     c.top_force_n,
-                    c.bottom_force_n
+                    c.bottom_force_n,
+                    c.platen_velocity_m_s,
+                    c.force_ratio
                 ));
             }
             std::fs::write(format!("{dir}/curve_v{v}.csv"), out).unwrap();

@@ -231,9 +231,16 @@ pub struct LoadingParams {
     pub smoothing_points: usize,
     /// 0: the platen moves at `platen_velocity` throughout. Above 0: the platen's
     /// speed is servo-controlled to keep the relative force imbalance of the
-    /// sample (see `ucs.rs`) near this value, between `platen_velocity / 100`
-    /// and `platen_velocity`.
+    /// sample (see `ucs.rs`) near this value, between `platen_velocity /
+    /// servo_range` and `platen_velocity`.
     pub servo_imbalance: f64,
+    /// 0: not used. Above 0: the servo also keeps the sample's force ratio (mean
+    /// unbalanced over mean contact force) near this value; with both set, the
+    /// stricter of the two sets the speed.
+    pub servo_force_ratio: f64,
+    /// The servo's speed stays between `platen_velocity / servo_range` and
+    /// `platen_velocity`; it starts at the lower end.
+    pub servo_range: f64,
 }
 
 impl Default for LoadingParams {
@@ -246,6 +253,8 @@ impl Default for LoadingParams {
             max_strain: 0.05,
             smoothing_points: 9,
             servo_imbalance: 0.0,
+            servo_force_ratio: 0.0,
+            servo_range: 100.0,
         }
     }
 }
@@ -481,6 +490,8 @@ pub const FIELDS: &[Field] = &[
     Field { path: "loading.max_strain", unit: "-", doc: "stop at this strain in any case", range: Range::OpenClosed(0.0, 0.9) },
     Field { path: "loading.smoothing_points", unit: "-", doc: "points of the trailing moving average the stop rule judges", range: Range::IntClosed(1, 10_000) },
     Field { path: "loading.servo_imbalance", unit: "-", doc: "0: constant platen speed; above 0: the speed (at most platen_velocity) is servo-controlled to keep |F_top - F_bottom + W| / F_top near this value", range: Range::Closed(0.0, 1.0) },
+    Field { path: "loading.servo_force_ratio", unit: "-", doc: "0: not used; above 0: the servo also keeps the force ratio (mean unbalanced / mean contact force) near this value, the stricter measure setting the speed", range: Range::Closed(0.0, 1.0) },
+    Field { path: "loading.servo_range", unit: "-", doc: "the servo's speed stays between platen_velocity / servo_range (where it starts) and platen_velocity", range: Range::Closed(1.0, 1.0e6) },
     Field { path: "analysis.e_window_lo", unit: "-", doc: "E fit window: lower bound as a fraction of the peak stress increment", range: Range::Closed(0.0, 1.0) },
     Field { path: "analysis.e_window_hi", unit: "-", doc: "E fit window: upper bound as a fraction of the peak stress increment", range: Range::Closed(0.0, 1.0) },
     Field { path: "time.dt_factor", unit: "-", doc: "C in dt = C min sqrt(m / k_max); stable up to 0.577 (0.333 with rotation), divided by sqrt(1 + gamma) under local damping (0.443 for gamma = 0.7)", range: Range::OpenClosed(0.0, DT_FACTOR_MAX) },

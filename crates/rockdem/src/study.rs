@@ -30,6 +30,12 @@ pub struct StudySpec {
     pub realizations: u32,
 }
 
+/// The time step factor of the paper study: 0.3 instead of the default 0.2, two
+/// thirds of the stable bound with local damping (0.443). On the corners of the
+/// grid it changes UCS and E by less than the spread between two slow reference
+/// runs (docs/paper-study.md) and takes 1.4x fewer steps.
+pub const PAPER_DT_FACTOR: f64 = 0.3;
+
 /// One run of a study.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Case {
@@ -121,17 +127,44 @@ impl StudySpec {
         })
     }
 
-    /// The paper's study: Table 1, k_t/k_n x d_crit/a_max x mu, five realizations.
+    /// The paper's study: Table 1, k_t/k_n x d_crit/a_max x mu, five realizations,
+    /// loaded by the servo of [`StudySpec::paper_loading`], with the time step
+    /// factor [`PAPER_DT_FACTOR`].
     pub fn paper() -> StudySpec {
         let f = |v: &[f64]| v.iter().map(|x| toml::Value::Float(*x)).collect::<Vec<_>>();
+        let mut base = Params {
+            loading: Self::paper_loading(),
+            ..Default::default()
+        };
+        base.time.dt_factor = PAPER_DT_FACTOR;
         StudySpec {
-            base: Params::default(),
+            base,
             vary: vec![
                 ("contact.kt_ratio".into(), f(&[0.1, 0.3, 0.5, 0.7, 1.0])),
                 ("contact.dcrit_ratio".into(), f(&[0.01, 0.03, 0.05, 0.07])),
                 ("contact.mu".into(), f(&[0.0, 0.1, 0.3, 0.5])),
             ],
             realizations: 5,
+        }
+    }
+
+    /// The loading of the paper study: a servo-controlled platen between 0.125 and
+    /// 4 m/s that keeps the platen imbalance near 8 % and the force ratio near
+    /// 3e-3, and a stop judged 0.05 % strain past the peak instead of 0.2 %.
+    /// At constant speed no single velocity serves the whole grid: 0.5 m/s (the
+    /// `ucs` default) is 14 % too strong at k_t = 0.1 k_n, d_crit = 0.01 a_max,
+    /// while the long bonds need 370 000 steps to reach 5 % strain. The servo is
+    /// within 2.4 % of runs loaded 4 to 8 times more slowly on the corners of the
+    /// grid; the servo slows down at every burst of breaks, so the shorter wait
+    /// past the peak found the same peak in every run tried (docs/paper-study.md).
+    pub fn paper_loading() -> crate::params::LoadingParams {
+        crate::params::LoadingParams {
+            platen_velocity: 4.0,
+            servo_imbalance: 0.08,
+            servo_force_ratio: 3e-3,
+            servo_range: 32.0,
+            stop_min_strain_past_peak: 5e-4,
+            ..Default::default()
         }
     }
 

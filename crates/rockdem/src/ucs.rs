@@ -47,6 +47,12 @@ pub struct CurvePoint {
     /// displacements: axial (compression positive) and lateral (extension positive).
     pub axial_strain_mid: f64,
     pub lateral_strain_mid: f64,
+    /// Speed of the top platen over the interval that ended here, m/s (constant
+    /// unless servo-controlled).
+    pub platen_velocity_m_s: f64,
+    /// Mean unbalanced force over mean contact force at this step: how far the
+    /// sample is from static equilibrium (0 in equilibrium).
+    pub force_ratio: f64,
 }
 
 /// A break with the strain at which it happened.
@@ -181,9 +187,9 @@ pub fn run_ucs(
     let (mut tensile, mut shear) = (0usize, 0usize);
     let mut breaks = Vec::new();
     let mut curve = Vec::new();
-    let servo = lp.servo_imbalance > 0.0;
+    let servo = lp.servo_imbalance > 0.0 || lp.servo_force_ratio > 0.0;
     let v_min = if servo {
-        lp.platen_velocity / SERVO_RANGE
+        lp.platen_velocity / lp.servo_range
     } else {
         lp.platen_velocity
     };
@@ -230,6 +236,8 @@ pub fn run_ucs(
             x_max_m: x_hi,
             axial_strain_mid: -eyy,
             lateral_strain_mid: exx,
+            platen_velocity_m_s: velocity,
+            force_ratio: e.stats.force_ratio,
         };
         curve.push(point);
         let pr = Progress {
@@ -259,6 +267,7 @@ pub fn run_ucs(
                 point.top_force_n,
                 point.bottom_force_n - weight,
                 weight,
+                point.force_ratio,
             );
             e.wall_mut(WallId::Top).normal_velocity = velocity;
         }
@@ -287,36 +296,47 @@ pub fn run_ucs(
     })
 }
 
-/// The servo's speed range: from `platen_velocity / SERVO_RANGE` to `platen_velocity`.
-pub const SERVO_RANGE: f64 = 100.0;
-
 /// The servo-controlled platen speed for the next record interval.
 ///
-/// In equilibrium the bottom platen carries the top platen's load plus the
-/// sample's weight; the difference, relative to the load, is the share of the
-/// load that goes into accelerating (and, with local damping, into damping) the
-/// sample instead of deforming it quasi-statically. The speed is scaled by
-/// `sqrt(target / imbalance)`, by at most 0.5x or 1.25x per interval, within the
-/// servo range. `bottom_net` is the bottom platen's force minus the weight; the
-/// load is floored at 1 % of the weight (at the start both platens carry nothing).
+/// Two measures of how far the sample is from quasi-static deformation, each
+/// used when its target is above 0:
+/// - the platen imbalance. In equilibrium the bottom platen carries the top
+///   platen's load plus the sample's weight; the difference, relative to the
+///   load, is the share of the load that goes into accelerating (and, with local
+///   damping, into damping) the sample instead of deforming it. `bottom_net` is
+///   the bottom platen's force minus the weight; the load is floored at 1 % of
+///   the weight (at the start both platens carry nothing).
+/// - the force ratio, mean unbalanced over mean contact force: it also sees what
+///   the platens do not, sideways motion and the local bursts of breaking bonds.
+///
+/// Each measure asks for the speed to be scaled by `sqrt(target / measure)`; the
+/// stricter one wins, by at most 0.5x or 1.25x per interval, within the servo range.
 pub fn servo_velocity(
     lp: &crate::params::LoadingParams,
     velocity: f64,
     top: f64,
     bottom_net: f64,
     weight: f64,
+    force_ratio: f64,
 ) -> f64 {
+    let ask = |target: f64, measure: f64| {
+        if target <= 0.0 {
+            f64::INFINITY
+        } else if measure > 0.0 {
+            (target / measure).sqrt()
+        } else {
+            1.25
+        }
+    };
     let load = top
         .max(bottom_net)
         .max(0.01 * weight)
         .max(f64::MIN_POSITIVE);
     let imbalance = (top - bottom_net).abs() / load;
-    let factor = if imbalance > 0.0 {
-        (lp.servo_imbalance / imbalance).sqrt().clamp(0.5, 1.25)
-    } else {
-        1.25
-    };
-    (velocity * factor).clamp(lp.platen_velocity / SERVO_RANGE, lp.platen_velocity)
+    let factor = ask(lp.servo_imbalance, imbalance)
+        .min(ask(lp.servo_force_ratio, force_ratio))
+        .clamp(0.5, 1.25);
+    (velocity * factor).clamp(lp.platen_velocity / lp.servo_range, lp.platen_velocity)
 }
 
 /// Prepares the sample from the parameters (deposit or lattice) and runs the test.
@@ -343,13 +363,13 @@ mod tests {
     fn the_servo_slows_down_by_the_square_root_of_the_excess_imbalance() {
         let lp = servo(0.04);
         // imbalance 160 / 1000 = 0.16: factor sqrt(0.04 / 0.16) = 0.5
-        let v = servo_velocity(&lp, 0.5, 1000.0, 840.0, 10.0);
+        let v = servo_velocity(&lp, 0.5, 1000.0, 840.0, 10.0, 0.0);
         assert!((v - 0.25).abs() < 1e-12, "{v}");
         // a smaller excess: imbalance 0.05 -> factor sqrt(0.8)
-        let v = servo_velocity(&lp, 0.5, 1000.0, 950.0, 10.0);
+        let v = servo_velocity(&lp, 0.5, 1000.0, 950.0, 10.0, 0.0);
         assert!((v - 0.5 * 0.8f64.sqrt()).abs() < 1e-12, "{v}");
         // the same imbalance with the bottom carrying more: symmetric
-        let v = servo_velocity(&lp, 0.5, 950.0, 1000.0, 10.0);
+        let v = servo_velocity(&lp, 0.5, 950.0, 1000.0, 10.0, 0.0);
         assert!((v - 0.5 * 0.8f64.sqrt()).abs() < 1e-12, "{v}");
     }
 
@@ -357,23 +377,50 @@ mod tests {
     fn the_servo_changes_speed_by_bounded_steps_within_its_range() {
         let lp = servo(0.01);
         // far too much imbalance: at most 0.5x per interval, never below v/100
-        assert!((servo_velocity(&lp, 0.5, 1000.0, 0.0, 10.0) - 0.25).abs() < 1e-12);
-        let floor = lp.platen_velocity / SERVO_RANGE;
-        assert_eq!(servo_velocity(&lp, floor, 1000.0, 0.0, 10.0), floor);
+        assert!((servo_velocity(&lp, 0.5, 1000.0, 0.0, 10.0, 0.0) - 0.25).abs() < 1e-12);
+        let floor = lp.platen_velocity / lp.servo_range;
+        assert_eq!(servo_velocity(&lp, floor, 1000.0, 0.0, 10.0, 0.0), floor);
         // balanced: at most 1.25x, never above platen_velocity
-        assert!((servo_velocity(&lp, 0.5, 1000.0, 1000.0, 10.0) - 0.625).abs() < 1e-12);
-        assert_eq!(servo_velocity(&lp, 0.9, 1000.0, 1000.0, 10.0), 1.0);
+        assert!((servo_velocity(&lp, 0.5, 1000.0, 1000.0, 10.0, 0.0) - 0.625).abs() < 1e-12);
+        assert_eq!(servo_velocity(&lp, 0.9, 1000.0, 1000.0, 10.0, 0.0), 1.0);
+    }
+
+    #[test]
+    fn with_both_measures_the_stricter_sets_the_speed() {
+        let lp = LoadingParams {
+            servo_force_ratio: 1e-3,
+            ..servo(0.04)
+        };
+        // imbalance 0.05 asks for sqrt(0.8); force ratio 1.6e-3 asks for sqrt(1/1.6)
+        let v = servo_velocity(&lp, 0.5, 1000.0, 950.0, 10.0, 1.6e-3);
+        assert!((v - 0.5 * (1.0f64 / 1.6).sqrt()).abs() < 1e-12, "{v}");
+        // a calm force ratio leaves the imbalance in charge
+        let v = servo_velocity(&lp, 0.5, 1000.0, 950.0, 10.0, 1e-3);
+        assert!((v - 0.5 * 0.8f64.sqrt()).abs() < 1e-12, "{v}");
+        // the force ratio alone, with the imbalance measure switched off
+        let lp = LoadingParams {
+            servo_imbalance: 0.0,
+            ..lp
+        };
+        let v = servo_velocity(&lp, 0.5, 1000.0, 0.0, 10.0, 4e-3);
+        assert!((v - 0.25).abs() < 1e-12, "{v}");
+        // and the floor follows servo_range
+        let lp = LoadingParams {
+            servo_range: 4.0,
+            ..lp
+        };
+        assert_eq!(servo_velocity(&lp, 0.25, 1000.0, 0.0, 10.0, 1.0), 0.25);
     }
 
     #[test]
     fn at_the_start_the_load_is_floored_at_one_percent_of_the_weight() {
         let lp = servo(0.01);
         // nothing on either platen yet: balanced, speed up
-        assert!((servo_velocity(&lp, 0.5, 0.0, 0.0, 1e6) - 0.625).abs() < 1e-12);
+        assert!((servo_velocity(&lp, 0.5, 0.0, 0.0, 1e6, 0.0) - 0.625).abs() < 1e-12);
         // a top load of 0.5 % of the weight not yet seen below: imbalance 0.5
         // against the floor (1 % of the weight), so slow down by the most
-        assert!((servo_velocity(&lp, 0.5, 5e3, 0.0, 1e6) - 0.25).abs() < 1e-12);
+        assert!((servo_velocity(&lp, 0.5, 5e3, 0.0, 1e6, 0.0) - 0.25).abs() < 1e-12);
         // no gravity, no load: no division by zero
-        assert!(servo_velocity(&lp, 0.5, 0.0, 0.0, 0.0).is_finite());
+        assert!(servo_velocity(&lp, 0.5, 0.0, 0.0, 0.0, 0.0).is_finite());
     }
 }
