@@ -31,9 +31,9 @@ pub struct StudySpec {
 }
 
 /// The time step factor of the paper study: 0.3 instead of the default 0.2, two
-/// thirds of the stable bound with local damping (0.443). On the corners of the
-/// grid it changes UCS and E by less than the spread between two slow reference
-/// runs (docs/paper-study.md) and takes 1.4x fewer steps.
+/// thirds of the stable bound with local damping (0.443), for 1.4x fewer steps.
+/// With it the preset stays within 2 % of slow constant-speed references on E
+/// and 2.7 % on UCS at every corner of the grid (docs/paper-study.md).
 pub const PAPER_DT_FACTOR: f64 = 0.3;
 
 /// One run of a study.
@@ -153,10 +153,9 @@ impl StudySpec {
     /// 3e-3, and a stop judged 0.05 % strain past the peak instead of 0.2 %.
     /// At constant speed no single velocity serves the whole grid: 0.5 m/s (the
     /// `ucs` default) is 14 % too strong at k_t = 0.1 k_n, d_crit = 0.01 a_max,
-    /// while the long bonds need 370 000 steps to reach 5 % strain. The servo is
-    /// within 2.4 % of runs loaded 4 to 8 times more slowly on the corners of the
-    /// grid; the servo slows down at every burst of breaks, so the shorter wait
-    /// past the peak found the same peak in every run tried (docs/paper-study.md).
+    /// while the long bonds need 370 000 steps to reach 5 % strain. The servo
+    /// slows down at every burst of breaks, so the shorter wait past the peak
+    /// found the same peak in every run tried (docs/paper-study.md).
     pub fn paper_loading() -> crate::params::LoadingParams {
         crate::params::LoadingParams {
             platen_velocity: 4.0,
