@@ -13,10 +13,12 @@ fn sample(params: &Params) -> Result<Sample, Failure> {
     Ok(prepare(params, &discs, steps, &mut Silent)?)
 }
 
-/// Loads `sample` for `steps` steps on `threads` threads; ns per particle-step,
-/// the median of three timed runs.
+/// Loads `sample` on for `steps` steps on `threads` threads; ns per
+/// particle-step, the median of three timed runs. The sample is not copied (a
+/// copy would double the peak memory measured at a million discs): a second
+/// call goes on from where the first one stopped, a little further into the test.
 fn time_loading(
-    sample: &Sample,
+    sample: &mut Sample,
     params: &Params,
     threads: usize,
     steps: u64,
@@ -25,7 +27,7 @@ fn time_loading(
         .num_threads(threads)
         .build()
         .map_err(|e| Failure::bad_input(format!("cannot start {threads} threads: {e}")))?;
-    let mut e = sample.engine.clone();
+    let e = &mut sample.engine;
     e.wall_mut(WallId::Top).normal_velocity = params.loading.platen_velocity;
     let n = e.particles.len() as f64;
     let mut times = Vec::new();
@@ -115,8 +117,8 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     };
     let p4k = Params::default();
     say("preparing the default 4000-disc sample (deposition, bonding, release) ...");
-    let s4k = sample(&p4k)?;
-    let ns_4k = time_loading(&s4k, &p4k, 1, steps)?;
+    let mut s4k = sample(&p4k)?;
+    let ns_4k = time_loading(&mut s4k, &p4k, 1, steps)?;
     drop(s4k);
 
     let side = (large as f64).sqrt().ceil() as usize;
@@ -130,10 +132,10 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         "preparing a bonded triangular lattice of {} discs ...",
         side * pl.sample.rows
     ));
-    let sl = sample(&pl)?;
+    let mut sl = sample(&pl)?;
     let n_large = sl.engine.particles.len();
-    let ns_large_1 = time_loading(&sl, &pl, 1, steps / 4)?;
-    let ns_large_all = time_loading(&sl, &pl, all, steps / 4)?;
+    let ns_large_1 = time_loading(&mut sl, &pl, 1, steps / 4)?;
+    let ns_large_all = time_loading(&mut sl, &pl, all, steps / 4)?;
     let bytes_per_particle = peak_resident_bytes().map(|b| b as f64 / n_large as f64);
     drop(sl);
     let ucs_wall = if ucs {
