@@ -195,13 +195,6 @@ fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, d: &CurveData) -> Res
             .label(format!("peak: UCS = {y:.1} MPa at {x:.3} % strain"))
             .legend(|(x, y)| Circle::new((x + 12, y), 5, PEAK.filled()));
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FAMILY, 15))
-        .background_style(WHITE.mix(0.9))
-        .border_style(RGBColor(160, 160, 160))
-        .draw()
-        .map_err(e)?;
+    super::draw_legend(&mut chart, SeriesLabelPosition::UpperLeft, 15)?;
     Ok(())
 }

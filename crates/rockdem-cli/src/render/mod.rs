@@ -357,6 +357,28 @@ pub fn tick_label(v: f64, step: f64) -> String {
     }
 }
 
+/// The legend box of every chart: white, slightly see-through, with a grey
+/// border, at `position`, labels in the picture font at `font_size`.
+pub fn draw_legend<'a, DB, CT>(
+    chart: &mut plotters::prelude::ChartContext<'a, DB, CT>,
+    position: plotters::prelude::SeriesLabelPosition,
+    font_size: u32,
+) -> Result<(), String>
+where
+    DB: plotters::prelude::DrawingBackend + 'a,
+    CT: plotters::coord::CoordTranslate,
+{
+    use plotters::style::Color;
+    chart
+        .configure_series_labels()
+        .position(position)
+        .label_font((FAMILY, font_size))
+        .background_style(plotters::style::WHITE.mix(0.9))
+        .border_style(RGBColor(160, 160, 160))
+        .draw()
+        .map_err(|e| e.to_string())
+}
+
 /// An axis label: up to three decimals, trailing zeros dropped ("2000", "0.25").
 /// The mesh of every linear chart: light grid, `axis_label` tick labels, the
 /// bundled font at `label_size` px for ticks and two px more for the axis titles.

@@ -118,14 +118,7 @@ fn draw_curves<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &CurvePanel
                 .map_err(e)?;
         }
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
-        .label_font((FAMILY, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(180, 180, 180))
-        .draw()
-        .map_err(e)?;
+    super::draw_legend(&mut chart, SeriesLabelPosition::LowerRight, 14)?;
     Ok(())
 }
 
@@ -170,14 +163,7 @@ fn draw_trend<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, p: &TrendPanel)
         .map_err(e)?
         .label("mean \u{b1} standard error")
         .legend(move |(x, y)| Circle::new((x + 12, y), 5, dot.filled()));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FAMILY, 13))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(180, 180, 180))
-        .draw()
-        .map_err(e)?;
+    super::draw_legend(&mut chart, SeriesLabelPosition::UpperLeft, 13)?;
     Ok(())
 }
 
