@@ -6,17 +6,13 @@
 //! leave the file system as it was: no output directory created, an existing one
 //! untouched, and no staging directory left behind.
 
+mod common;
+use common::{snapshot, text, EXIT_BAD_INPUT, EXIT_RUN_FAILED};
 use rockdem::params::{parse_set, Params};
-use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use tempfile::TempDir;
-
-/// Exit code for bad input (configuration, arguments, files).
-const EXIT_BAD_INPUT: i32 = 2;
-/// Exit code for a simulation that failed.
-const EXIT_RUN_FAILED: i32 = 3;
 
 /// The `rockdem` executable, run in `cwd` so that nothing can land in the workspace.
 fn rockdem(cwd: &Path) -> Command {
@@ -32,10 +28,6 @@ fn run(cwd: &Path, args: &[&str]) -> Output {
         .expect("the rockdem executable starts")
 }
 
-fn text(bytes: &[u8]) -> String {
-    String::from_utf8_lossy(bytes).into_owned()
-}
-
 fn describe(args: &[&str], out: &Output) -> String {
     format!(
         "rockdem {}\n  exit status: {:?}\n  stdout: {}\n  stderr: {}",
@@ -44,24 +36,6 @@ fn describe(args: &[&str], out: &Output) -> String {
         text(&out.stdout),
         text(&out.stderr)
     )
-}
-
-/// Every path below `dir` with the content of every file (`None` for directories).
-fn snapshot(dir: &Path) -> BTreeMap<PathBuf, Option<Vec<u8>>> {
-    fn walk(dir: &Path, into: &mut BTreeMap<PathBuf, Option<Vec<u8>>>) {
-        for entry in fs::read_dir(dir).expect("readable directory") {
-            let path = entry.expect("directory entry").path();
-            if path.is_dir() {
-                into.insert(path.clone(), None);
-                walk(&path, into);
-            } else {
-                into.insert(path.clone(), Some(fs::read(&path).expect("readable file")));
-            }
-        }
-    }
-    let mut map = BTreeMap::new();
-    walk(dir, &mut map);
-    map
 }
 
 fn tempdir() -> TempDir {

@@ -151,16 +151,7 @@ fn sigint_stops_a_study_and_the_same_command_resumes_it_to_the_same_results() {
     let spec = tmp.path().join("tiny.toml");
     fs::write(&spec, tiny_study(3)).unwrap();
     let whole = tmp.path().join("whole");
-    let o = rockdem(&[
-        "study",
-        "--config",
-        s(&spec),
-        "--jobs",
-        "2",
-        "--out",
-        s(&whole),
-    ]);
-    assert!(o.status.success(), "{}", describe(&o));
+    finish_study(&spec, &whole);
     let reference = results_without_wall(&whole);
     assert_eq!(reference.len(), 7, "header + 6 runs");
 
@@ -175,20 +166,14 @@ fn sigint_stops_a_study_and_the_same_command_resumes_it_to_the_same_results() {
         s(&dir),
     ];
     let child = spawn(&args);
-    let stored = |d: &Path| {
-        names(&d.join("runs"))
-            .iter()
-            .filter(|n| !n.starts_with('.'))
-            .count()
-    };
     assert!(
-        wait_for(Duration::from_secs(300), || stored(&dir) >= 1),
+        wait_for(Duration::from_secs(300), || stored_runs(&dir) >= 1),
         "no run finished"
     );
     signal(&child, libc::SIGINT);
     let o = child.wait_with_output().unwrap();
     assert_eq!(o.status.code(), Some(EXIT_INTERRUPTED), "{}", describe(&o));
-    let n = stored(&dir);
+    let n = stored_runs(&dir);
     assert!(n < 6, "the study finished before the signal");
     let line = last_line(&o);
     for needle in [
@@ -514,16 +499,7 @@ fn finished_study(tmp: &Path) -> (PathBuf, PathBuf, Vec<String>) {
     let spec = tmp.join("tiny.toml");
     fs::write(&spec, tiny_study(1)).unwrap();
     let dir = tmp.join("pristine");
-    let o = rockdem(&[
-        "study",
-        "--config",
-        s(&spec),
-        "--jobs",
-        "2",
-        "--out",
-        s(&dir),
-    ]);
-    assert!(o.status.success(), "{}", describe(&o));
+    finish_study(&spec, &dir);
     let results = results_without_wall(&dir);
     (spec, dir, results)
 }
@@ -786,14 +762,8 @@ fn sigint_stops_calibrate_and_the_same_command_resumes_it_to_the_same_answer() {
     let args = run(&dir);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let child = spawn(&args);
-    let stored = |d: &Path| {
-        names(&d.join("runs"))
-            .iter()
-            .filter(|n| !n.starts_with('.'))
-            .count()
-    };
     assert!(
-        wait_for(Duration::from_secs(300), || stored(&dir) >= 1),
+        wait_for(Duration::from_secs(300), || stored_runs(&dir) >= 1),
         "no run finished"
     );
     signal(&child, libc::SIGINT);
@@ -821,7 +791,7 @@ fn sigint_stops_calibrate_and_the_same_command_resumes_it_to_the_same_answer() {
         "{:?}",
         names(&dir.join("runs"))
     );
-    let kept = stored(&dir);
+    let kept = stored_runs(&dir);
     let o = rockdem(&args);
     assert!(
         matches!(o.status.code(), Some(0) | Some(5)),

@@ -212,16 +212,7 @@ fn reproduce_a_study_run_with_its_cached_packing_and_with_a_new_one() {
     let spec = tmp.path().join("tiny.toml");
     fs::write(&spec, tiny_study(1)).unwrap();
     let study = tmp.path().join("study");
-    let o = rockdem(&[
-        "study",
-        "--config",
-        s(&spec),
-        "--jobs",
-        "2",
-        "--out",
-        s(&study),
-    ]);
-    assert!(o.status.success(), "{}", describe(&o));
+    finish_study(&spec, &study);
     let before = snapshot(&study);
     let run = study.join("runs/c001-r0");
     let o = rockdem(&["reproduce", s(&run), "--threads", "2"]);

@@ -1,7 +1,7 @@
 //! `rockdem study`: the smoke study end to end, resuming after a kill, bad input.
 
 mod common;
-use common::{results_without_wall, rockdem, text};
+use common::{results_without_wall, rockdem, text, EXIT_RUN_FAILED};
 use std::fs;
 use std::process::{Command, Stdio};
 
@@ -285,7 +285,11 @@ fn a_run_that_fails_is_recorded_and_the_study_goes_on() {
     ];
     for attempt in 0..2 {
         let out = rockdem(&args);
-        assert_eq!(out.status.code(), Some(3), "attempt {attempt}");
+        assert_eq!(
+            out.status.code(),
+            Some(EXIT_RUN_FAILED),
+            "attempt {attempt}"
+        );
         assert!(
             text(&out.stdout).contains("1 runs aggregated, 1 failed, 0 missing"),
             "{}",

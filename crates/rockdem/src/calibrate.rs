@@ -1461,6 +1461,14 @@ mod tests {
         common: f64,
     }
 
+    /// The plainest response: exact k_n scaling, 0.5 % noise, no packing noise.
+    const EXACT: Synthetic = Synthetic {
+        noise: 0.005,
+        packing_e: 0.0,
+        dev: 0.0,
+        common: 0.0,
+    };
+
     fn hash_unit(mut h: u64) -> f64 {
         // splitmix64 -> [-1, 1)
         h = h.wrapping_add(0x9e3779b97f4a7c15);
@@ -1689,12 +1697,7 @@ mod tests {
 
     #[test]
     fn few_distinct_stiffnesses_are_used() {
-        let model = Synthetic {
-            noise: 0.005,
-            packing_e: 0.0,
-            dev: 0.0,
-            common: 0.0,
-        };
+        let model = EXACT;
         let targets = Targets {
             youngs_modulus_pa: 69e9,
             ucs_pa: 500e6,
@@ -1717,12 +1720,7 @@ mod tests {
 
     #[test]
     fn fixed_stiffness_is_calibrated_through_the_ratios() {
-        let model = Synthetic {
-            noise: 0.005,
-            packing_e: 0.0,
-            dev: 0.0,
-            common: 0.0,
-        };
+        let model = EXACT;
         let x = [128e9, 0.4, 0.02, 0.2];
         let (e, u, _) = model.truth(&x);
         let targets = Targets {
@@ -1740,12 +1738,7 @@ mod tests {
 
     #[test]
     fn a_poisson_ratio_out_of_reach_is_reported_with_its_bound() {
-        let model = Synthetic {
-            noise: 0.005,
-            packing_e: 0.0,
-            dev: 0.0,
-            common: 0.0,
-        };
+        let model = EXACT;
         // the model's largest nu (k_t/k_n = 0.1, mu = 0.5) is 0.8 * 0.9 / 3.1 + 0.01 = 0.242
         let targets = Targets {
             youngs_modulus_pa: 60e9,
@@ -1769,12 +1762,7 @@ mod tests {
 
     #[test]
     fn a_strength_ratio_below_the_bond_length_range_is_reported() {
-        let model = Synthetic {
-            noise: 0.005,
-            packing_e: 0.0,
-            dev: 0.0,
-            common: 0.0,
-        };
+        let model = EXACT;
         // UCS/E at d_crit = 0.01 a_max is about 7.7e-3 at best 5e-3 (low k_t, mu 0);
         // a granite's 2.9e-3 needs a shorter bond than the paper's range allows
         let targets = Targets {
@@ -1805,12 +1793,7 @@ mod tests {
 
     #[test]
     fn a_modulus_beyond_the_stiffness_bounds_is_reported() {
-        let model = Synthetic {
-            noise: 0.005,
-            packing_e: 0.0,
-            dev: 0.0,
-            common: 0.0,
-        };
+        let model = EXACT;
         // at k_n >= 100e9 the model's E is at least 125e9 * 100/128 * 0.71 = 69e9
         let targets = Targets {
             youngs_modulus_pa: 20e9,

@@ -10,6 +10,7 @@ use std::time::{Duration, Instant};
 
 pub const EXIT_WRITE_FAILED: i32 = 1;
 pub const EXIT_BAD_INPUT: i32 = 2;
+pub const EXIT_RUN_FAILED: i32 = 3;
 pub const EXIT_NOT_REPRODUCED: i32 = 4;
 pub const EXIT_INTERRUPTED: i32 = 130;
 
@@ -126,6 +127,21 @@ pub fn names(dir: &Path) -> Vec<String> {
         .unwrap_or_default();
     v.sort();
     v
+}
+
+/// Runs the study of file `spec` into `out` on two jobs; it must succeed.
+pub fn finish_study(spec: &Path, out: &Path) {
+    let o = rockdem(&["study", "--config", s(spec), "--jobs", "2", "--out", s(out)]);
+    assert!(o.status.success(), "{}", describe(&o));
+}
+
+/// Runs stored in the study or calibration `dir` (entries of `runs/` that are
+/// not staging directories).
+pub fn stored_runs(dir: &Path) -> usize {
+    names(&dir.join("runs"))
+        .iter()
+        .filter(|n| !n.starts_with('.'))
+        .count()
 }
 
 /// Staging or temporary leftovers (`.NAME.partial-PID`, `.NAME.old-PID`, `*.tmp-*`) in `dir`.
