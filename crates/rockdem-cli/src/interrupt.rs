@@ -81,11 +81,21 @@ fn name(sig: i32) -> &'static str {
     }
 }
 
+/// Removes a half-written output. Another thread may still be writing into a
+/// staging directory (animation frames): a file it creates while the tree is
+/// being removed makes `remove_dir_all` fail with "directory not empty", so try
+/// again; once a directory is gone the writer's next `File::create` fails, since
+/// no writer creates parent directories.
 fn remove(p: &Path) {
-    if p.is_dir() {
-        let _ = std::fs::remove_dir_all(p);
-    } else {
-        let _ = std::fs::remove_file(p);
+    for _ in 0..100 {
+        let gone = if p.is_dir() {
+            std::fs::remove_dir_all(p).is_ok()
+        } else {
+            std::fs::remove_file(p).is_ok()
+        };
+        if gone || !p.exists() {
+            return;
+        }
     }
 }
 
