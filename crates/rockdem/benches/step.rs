@@ -22,6 +22,10 @@ fn lattice(discs: usize) -> rockdem::sample::Sample {
     s
 }
 
+/// Steps per timed iteration: as a test runs them, between two records (the force
+/// ratio is formed on the last one only).
+const STEPS: u64 = 100;
+
 fn step(c: &mut Criterion) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
@@ -32,10 +36,10 @@ fn step(c: &mut Criterion) {
         let mut s = lattice(discs);
         let n = s.engine.particles.len() as u64;
         // per element = per particle-step: criterion reports particle-steps per second
-        g.throughput(Throughput::Elements(n));
+        g.throughput(Throughput::Elements(n * STEPS));
         pool.install(|| s.engine.run(200));
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
-            pool.install(|| b.iter(|| s.engine.step()))
+            pool.install(|| b.iter(|| s.engine.run(STEPS)))
         });
     }
     g.finish();

@@ -2,37 +2,32 @@
 //!
 //! 1. **Collider** — rebuild the pair table if a disc has moved half the skin.
 //! 2. **Contact law** — for every pair, the paper's law ([`crate::contact::pair_force`]):
-//!    force on i, torques, bond state, breaks. Independent per pair (parallel).
+//!    force and torques, bond state, breaks, added into the two discs' sums in pair
+//!    order (per block of discs, parallel over blocks; see [`crate::neighbors`]).
 //! 3. **Breaks** — this step's breaks are logged in pair order.
-//! 4. **Newton** — per particle, in a fixed order: gather the pair forces, add wall
-//!    contacts and gravity, apply damping, advance with leapfrog (velocity Verlet):
+//! 4. **Newton** — per particle, in a fixed order: add the forces of cross-block
+//!    pairs, wall contacts and gravity, apply damping, advance with leapfrog (velocity Verlet):
 //!    `v(n+1/2) = v(n-1/2) + dt F(n)/m`, `x(n+1) = x(n) + dt v(n+1/2)`.
 //! 5. **Walls** — move by their prescribed velocities.
 //!
-//! Sums are formed per particle and per fixed-size chunk, then combined in chunk order,
-//! so the result is bit-identical whatever the number of threads.
+//! Sums are formed per particle in a fixed order and per fixed-size chunk or block,
+//! then combined in order, so the result is bit-identical whatever the number of
+//! threads.
 
 use crate::contact::{pair_force, wall_force, BreakMode, Law};
-use crate::neighbors::{Contacts, NeighborSearch};
+use crate::neighbors::{block_len, Contacts, NeighborSearch, PARALLEL_MIN};
 use crate::params::DampingModel;
 use crate::particles::Particles;
 use crate::runaway::GrowthMonitor;
 use crate::walls::{Wall, WallId, WALLS};
 use rayon::prelude::*;
 
-/// Particles (and pairs) per work unit. Fixed, so that sums do not depend on threads.
+/// Particles (and pairs) per chunk of the sums (kinetic energy, force ratio).
+/// Fixed, so that sums do not depend on threads.
 pub const CHUNK: usize = 2048;
-/// Below this many particles the step runs on the calling thread.
-const PARALLEL_MIN: usize = 4 * CHUNK;
 
 /// Two mutable float slices of one chunk.
 type Two<'a> = (&'a mut [f64], &'a mut [f64]);
-/// The mutable slices of one chunk of the pair table: (bonded, xi), (fx, fy),
-/// (torque_i, torque_j), broke.
-type ContactSlices<'a> = (
-    (((&'a mut [bool], &'a mut [f64]), Two<'a>), Two<'a>),
-    &'a mut [u8],
-);
 /// The mutable slices of one chunk of particles: (x, y), (vx, vy), (fx, fy),
 /// (omega, torque), wall springs.
 type ParticleSlices<'a> = ((((Two<'a>, Two<'a>), Two<'a>), Two<'a>), &'a mut [f64]);
@@ -120,6 +115,16 @@ struct ContactSums {
     loaded: u32,
 }
 
+impl ContactSums {
+    /// Adds the sums of the next chunk.
+    fn add(&mut self, s: &ContactSums) {
+        self.breaks += s.breaks;
+        self.max_overlap_ratio = self.max_overlap_ratio.max(s.max_overlap_ratio);
+        self.force_sum += s.force_sum;
+        self.loaded += s.loaded;
+    }
+}
+
 /// Sums over one chunk of the particle pass.
 #[derive(Debug, Clone, Copy, Default)]
 struct ParticleSums {
@@ -156,6 +161,8 @@ pub struct Engine {
     pub contacts: Contacts,
     pub walls: [Wall; WALLS],
     /// Tangential spring of each disc–wall pair, `[particle * WALLS + wall]`, m.
+    /// Held only with wall friction (`mu_wall > 0`); without it every spring is
+    /// zero and this is empty (32 bytes a disc saved).
     pub wall_xi: Vec<f64>,
     pub config: EngineConfig,
     pub search: NeighborSearch,
@@ -221,7 +228,11 @@ impl Engine {
                 Wall::new(WallId::Left, 0.0),
                 Wall::new(WallId::Right, 0.0),
             ],
-            wall_xi: vec![0.0; n * WALLS],
+            wall_xi: if config.mu_wall > 0.0 {
+                vec![0.0; n * WALLS]
+            } else {
+                Vec::new()
+            },
             search: NeighborSearch::new(config.skin, config.law.dcrit),
             config,
             step: 0,
@@ -305,16 +316,33 @@ impl Engine {
         std::mem::take(&mut self.breaks)
     }
 
-    /// Advances the state by one time step (see the module docs for the order).
+    /// Advances the state by one time step (see the module docs for the order) and
+    /// forms every figure of [`Engine::stats`].
     pub fn step(&mut self) {
+        self.advance(true);
+    }
+
+    /// One step. `measure`: also form the force ratio and the mean contact force
+    /// (two square roots per loaded pair and one per disc, a fifth of the step's
+    /// cost), which only the checks between runs read; the kinetic energy, the
+    /// overlap and the wall forces are formed on every step.
+    fn advance(&mut self, measure: bool) {
         if self.needs_rebuild {
             self.rebuild_neighbors();
         }
-        let csum = self.contact_pass();
+        let csum = if measure {
+            self.contact_pass::<true>()
+        } else {
+            self.contact_pass::<false>()
+        };
         if csum.breaks > 0 {
             self.log_breaks();
         }
-        let psum = self.particle_pass();
+        let psum = if measure {
+            self.particle_pass::<true>()
+        } else {
+            self.particle_pass::<false>()
+        };
         self.move_walls();
         self.step += 1;
         self.time += self.config.dt;
@@ -327,12 +355,12 @@ impl Engine {
             0.0
         };
         let mean_unbalanced = psum.unbalanced_sum / n;
-        self.stats = StepStats {
-            force_ratio: mean_unbalanced / mean_contact.max(self.force_floor),
-            kinetic_energy: psum.kinetic,
-            max_overlap_ratio: csum.max_overlap_ratio.max(psum.max_wall_overlap_ratio),
-            mean_contact_force: mean_contact,
-        };
+        self.stats.kinetic_energy = psum.kinetic;
+        self.stats.max_overlap_ratio = csum.max_overlap_ratio.max(psum.max_wall_overlap_ratio);
+        if measure {
+            self.stats.force_ratio = mean_unbalanced / mean_contact.max(self.force_floor);
+            self.stats.mean_contact_force = mean_contact;
+        }
         for w in 0..WALLS {
             self.walls[w].fx = psum.wall_fx[w];
             self.walls[w].fy = psum.wall_fy[w];
@@ -346,8 +374,10 @@ impl Engine {
         self.needs_rebuild = psum.max_disp_sq > self.search.trigger_sq();
         if self.fault.is_none() {
             let st = &self.stats;
+            // a non-finite force makes the velocity and so the kinetic energy
+            // non-finite in the same step: the energy check sees it on every step
             if !(st.kinetic_energy.is_finite()
-                && st.force_ratio.is_finite()
+                && (!measure || st.force_ratio.is_finite())
                 && psum.max_disp_sq.is_finite())
             {
                 self.fault = Some(Fault {
@@ -371,13 +401,14 @@ impl Engine {
         }
     }
 
-    /// Runs `n` steps.
     /// Runs `n` steps, or fewer if the state goes bad (see [`Engine::fault`]);
-    /// returns the steps taken.
+    /// returns the steps taken. The force ratio and the mean contact force of
+    /// [`Engine::stats`] are those of the last step (the steps before it do not
+    /// form them).
     pub fn run(&mut self, n: u64) -> u64 {
         let start = self.step;
-        for _ in 0..n {
-            self.step();
+        for k in 0..n {
+            self.advance(k + 1 == n);
             if self.fault.is_some() {
                 break;
             }
@@ -385,68 +416,37 @@ impl Engine {
         self.step - start
     }
 
-    fn contact_pass(&mut self) -> ContactSums {
-        let m = self.contacts.len();
-        let chunks = m.div_ceil(CHUNK);
-        let p = &self.particles;
+    fn contact_pass<const MEASURE: bool>(&mut self) -> ContactSums {
         let cfg = &self.config;
-        let c = &mut self.contacts;
-        let (ci, cj) = (&c.i, &c.j);
-        let work = |(k, ((((bonded, xi), (fx, fy)), (ti, tj)), broke)): (usize, ContactSlices)| {
-            let start = k * CHUNK;
-            contact_chunk(
-                cfg,
-                p,
-                &ci[start..start + bonded.len()],
-                &cj[start..start + bonded.len()],
-                bonded,
-                xi,
-                fx,
-                fy,
-                ti,
-                tj,
-                broke,
-            )
+        let p = &mut self.particles;
+        let kin = Kinematics {
+            x: &p.x,
+            y: &p.y,
+            vx: &p.vx,
+            vy: &p.vy,
+            omega: &p.omega,
+            radius: &p.radius,
+            mass: &p.mass,
         };
-        let parallel = p.len() >= PARALLEL_MIN && rayon::current_num_threads() > 1;
+        let c = &mut self.contacts;
+        let blocks = split_blocks(
+            block_len(p.fx.len()),
+            (&mut p.fx, &mut p.fy, &mut p.torque),
+            c,
+        );
+        let work = |b: Block| contact_block::<MEASURE>(cfg, &kin, b);
         self.contact_sums.clear();
-        if parallel {
-            c.bonded
-                .par_chunks_mut(CHUNK)
-                .zip(c.xi.par_chunks_mut(CHUNK))
-                .zip(c.fx.par_chunks_mut(CHUNK).zip(c.fy.par_chunks_mut(CHUNK)))
-                .zip(
-                    c.torque_i
-                        .par_chunks_mut(CHUNK)
-                        .zip(c.torque_j.par_chunks_mut(CHUNK)),
-                )
-                .zip(c.broke.par_chunks_mut(CHUNK))
-                .enumerate()
+        if blocks.len() > 1 && rayon::current_num_threads() > 1 {
+            blocks
+                .into_par_iter()
                 .map(work)
                 .collect_into_vec(&mut self.contact_sums);
         } else {
-            self.contact_sums.extend(
-                c.bonded
-                    .chunks_mut(CHUNK)
-                    .zip(c.xi.chunks_mut(CHUNK))
-                    .zip(c.fx.chunks_mut(CHUNK).zip(c.fy.chunks_mut(CHUNK)))
-                    .zip(
-                        c.torque_i
-                            .chunks_mut(CHUNK)
-                            .zip(c.torque_j.chunks_mut(CHUNK)),
-                    )
-                    .zip(c.broke.chunks_mut(CHUNK))
-                    .enumerate()
-                    .map(work),
-            );
+            self.contact_sums.extend(blocks.into_iter().map(work));
         }
-        debug_assert_eq!(self.contact_sums.len(), chunks);
         let mut total = ContactSums::default();
         for s in &self.contact_sums {
-            total.breaks += s.breaks;
-            total.max_overlap_ratio = total.max_overlap_ratio.max(s.max_overlap_ratio);
-            total.force_sum += s.force_sum;
-            total.loaded += s.loaded;
+            total.add(s);
         }
         total
     }
@@ -476,8 +476,18 @@ impl Engine {
         }
     }
 
-    fn particle_pass(&mut self) -> ParticleSums {
+    fn particle_pass<const MEASURE: bool>(&mut self) -> ParticleSums {
         let n = self.particles.len();
+        if self.config.mu_wall > 0.0 && self.wall_xi.len() != n * WALLS {
+            // friction switched on after the engine was made: springs from zero
+            self.wall_xi.resize(n * WALLS, 0.0);
+        }
+        // each chunk's wall springs, or none (an empty slice) without wall friction
+        let springs: Vec<&mut [f64]> = if self.wall_xi.is_empty() {
+            (0..n.div_ceil(CHUNK)).map(|_| &mut [][..]).collect()
+        } else {
+            self.wall_xi.chunks_mut(CHUNK * WALLS).collect()
+        };
         let cfg = &self.config;
         let walls = &self.walls;
         let c = &self.contacts;
@@ -496,7 +506,7 @@ impl Engine {
         };
         let work =
             |(k, (((((x, y), (vx, vy)), (fx, fy)), (om, tq)), wxi)): (usize, ParticleSlices)| {
-                particle_chunk(&shared, k * CHUNK, x, y, vx, vy, fx, fy, om, tq, wxi)
+                particle_chunk::<MEASURE>(&shared, k * CHUNK, x, y, vx, vy, fx, fy, om, tq, wxi)
             };
         let parallel = n >= PARALLEL_MIN && rayon::current_num_threads() > 1;
         self.particle_sums.clear();
@@ -510,7 +520,7 @@ impl Engine {
                         .par_chunks_mut(CHUNK)
                         .zip(pp.torque.par_chunks_mut(CHUNK)),
                 )
-                .zip(self.wall_xi.par_chunks_mut(CHUNK * WALLS))
+                .zip(springs.into_par_iter())
                 .enumerate()
                 .map(work)
                 .collect_into_vec(&mut self.particle_sums);
@@ -521,7 +531,7 @@ impl Engine {
                     .zip(pp.vx.chunks_mut(CHUNK).zip(pp.vy.chunks_mut(CHUNK)))
                     .zip(pp.fx.chunks_mut(CHUNK).zip(pp.fy.chunks_mut(CHUNK)))
                     .zip(pp.omega.chunks_mut(CHUNK).zip(pp.torque.chunks_mut(CHUNK)))
-                    .zip(self.wall_xi.chunks_mut(CHUNK * WALLS))
+                    .zip(springs)
                     .enumerate()
                     .map(work),
             );
@@ -582,7 +592,7 @@ impl Engine {
             for i in 0..p.len() {
                 let delta = p.radius[i] - wall.distance(p.x[i], p.y[i]);
                 if delta > 0.0 {
-                    let xi = self.wall_xi[i * WALLS + w];
+                    let xi = self.wall_xi.get(i * WALLS + w).copied().unwrap_or(0.0);
                     e += 0.5 * self.config.k_wall * delta * delta
                         + 0.5 * self.config.law.kt * xi * xi;
                 }
@@ -613,20 +623,166 @@ pub fn contact_point(p: &Particles, i: usize, j: usize) -> (f64, f64) {
     }
 }
 
+/// The particle state the contact law reads.
+struct Kinematics<'a> {
+    x: &'a [f64],
+    y: &'a [f64],
+    vx: &'a [f64],
+    vy: &'a [f64],
+    omega: &'a [f64],
+    radius: &'a [f64],
+    mass: &'a [f64],
+}
+
+/// One block of the contact pass: its run of the pair table, the force sums of its
+/// discs and its cross-pair slots.
+struct Block<'a> {
+    /// Index of the block's first pair and of its first disc.
+    first_pair: usize,
+    first_disc: usize,
+    i: &'a [u32],
+    j: &'a [u32],
+    bonded: &'a mut [bool],
+    xi: &'a mut [f64],
+    fx: &'a mut [f64],
+    fy: &'a mut [f64],
+    broke: &'a mut [u8],
+    /// Pair force and torque sums of the block's discs.
+    disc_fx: &'a mut [f64],
+    disc_fy: &'a mut [f64],
+    disc_torque: &'a mut [f64],
+    cross_fx: &'a mut [f64],
+    cross_fy: &'a mut [f64],
+    cross_torque: &'a mut [f64],
+}
+
+/// Cuts `s` into consecutive runs of the lengths given by consecutive `bounds`.
+fn take<'a, T>(s: &mut &'a mut [T], len: usize) -> &'a mut [T] {
+    let (head, tail) = std::mem::take(s).split_at_mut(len);
+    *s = tail;
+    head
+}
+
+/// The blocks of the contact pass (see [`crate::neighbors`]): disc sums in blocks of
+/// `len` discs, the pair table and the cross slots in the runs each block owns.
+fn split_blocks<'a>(
+    len: usize,
+    (mut dfx, mut dfy, mut dtq): (&'a mut [f64], &'a mut [f64], &'a mut [f64]),
+    c: &'a mut Contacts,
+) -> Vec<Block<'a>> {
+    let (mut bonded, mut xi) = (&mut c.bonded[..], &mut c.xi[..]);
+    let (mut fx, mut fy, mut broke) = (&mut c.fx[..], &mut c.fy[..], &mut c.broke[..]);
+    let (mut cfx, mut cfy, mut ctq) = (
+        &mut c.cross_fx[..],
+        &mut c.cross_fy[..],
+        &mut c.cross_torque[..],
+    );
+    let n = dfx.len();
+    let blocks = c.block_pairs.len().saturating_sub(1);
+    (0..blocks)
+        .map(|b| {
+            let (p0, p1) = (c.block_pairs[b] as usize, c.block_pairs[b + 1] as usize);
+            let cross = (c.block_cross[b + 1] - c.block_cross[b]) as usize;
+            let discs = len.min(n - b * len);
+            Block {
+                first_pair: p0,
+                first_disc: b * len,
+                i: &c.i[p0..p1],
+                j: &c.j[p0..p1],
+                bonded: take(&mut bonded, p1 - p0),
+                xi: take(&mut xi, p1 - p0),
+                fx: take(&mut fx, p1 - p0),
+                fy: take(&mut fy, p1 - p0),
+                broke: take(&mut broke, p1 - p0),
+                disc_fx: take(&mut dfx, discs),
+                disc_fy: take(&mut dfy, discs),
+                disc_torque: take(&mut dtq, discs),
+                cross_fx: take(&mut cfx, cross),
+                cross_fy: take(&mut cfy, cross),
+                cross_torque: take(&mut ctq, cross),
+            }
+        })
+        .collect()
+}
+
+/// The contact law over one block's pairs, in chunks of [`CHUNK`] pairs whose sums
+/// are combined in order. The block's disc sums start from zero and take every
+/// pair's force in pair order; the force of a cross pair on its j goes to the next
+/// cross slot.
+fn contact_block<const MEASURE: bool>(
+    cfg: &EngineConfig,
+    kin: &Kinematics,
+    b: Block,
+) -> ContactSums {
+    b.disc_fx.fill(0.0);
+    b.disc_fy.fill(0.0);
+    b.disc_torque.fill(0.0);
+    let mut sums = ContactSums::default();
+    let mut out = Accumulator {
+        first_disc: b.first_disc,
+        fx: b.disc_fx,
+        fy: b.disc_fy,
+        torque: b.disc_torque,
+        cross_fx: b.cross_fx,
+        cross_fy: b.cross_fy,
+        cross_torque: b.cross_torque,
+        next_cross: 0,
+    };
+    let m = b.i.len();
+    let mut k0 = 0;
+    // chunks aligned on the table's pair index, as the sums were before blocks
+    while k0 < m {
+        let k1 = ((b.first_pair + k0) / CHUNK + 1) * CHUNK - b.first_pair;
+        let k1 = k1.min(m);
+        let s = contact_chunk::<MEASURE>(
+            cfg,
+            kin,
+            &b.i[k0..k1],
+            &b.j[k0..k1],
+            &mut b.bonded[k0..k1],
+            &mut b.xi[k0..k1],
+            &mut b.fx[k0..k1],
+            &mut b.fy[k0..k1],
+            &mut b.broke[k0..k1],
+            &mut out,
+        );
+        sums.add(&s);
+        k0 = k1;
+    }
+    assert_eq!(
+        out.next_cross,
+        out.cross_fx.len(),
+        "every cross slot filled"
+    );
+    sums
+}
+
+/// Where the contact law puts each pair's force: the sums of the block's discs,
+/// or a cross slot for a j outside the block.
+struct Accumulator<'a> {
+    first_disc: usize,
+    fx: &'a mut [f64],
+    fy: &'a mut [f64],
+    torque: &'a mut [f64],
+    cross_fx: &'a mut [f64],
+    cross_fy: &'a mut [f64],
+    cross_torque: &'a mut [f64],
+    next_cross: usize,
+}
+
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn contact_chunk(
+fn contact_chunk<const MEASURE: bool>(
     cfg: &EngineConfig,
-    p: &Particles,
+    p: &Kinematics,
     ci: &[u32],
     cj: &[u32],
     bonded: &mut [bool],
     xi: &mut [f64],
     fx: &mut [f64],
     fy: &mut [f64],
-    ti: &mut [f64],
-    tj: &mut [f64],
     broke: &mut [u8],
+    out: &mut Accumulator,
 ) -> ContactSums {
     let law = &cfg.law;
     let dt = cfg.dt;
@@ -635,79 +791,159 @@ fn contact_chunk(
     // the per-pair arrays cut to the chunk's length: no bounds checks on them below
     let n = ci.len();
     let (cj, bonded, xi) = (&cj[..n], &mut bonded[..n], &mut xi[..n]);
-    let (fx, fy, ti, tj, broke) = (
-        &mut fx[..n],
-        &mut fy[..n],
-        &mut ti[..n],
-        &mut tj[..n],
-        &mut broke[..n],
-    );
+    let (fx, fy, broke) = (&mut fx[..n], &mut fy[..n], &mut broke[..n]);
     // the particle arrays cut to one length: one check per pair covers every read
     let np = p.x.len();
     let (px, py, pvx, pvy) = (&p.x[..np], &p.y[..np], &p.vx[..np], &p.vy[..np]);
     let (prad, pmass, pomega) = (&p.radius[..np], &p.mass[..np], &p.omega[..np]);
-    for k in 0..n {
-        let (i, j) = (ci[k] as usize, cj[k] as usize);
-        assert!(i < np && j < np, "pair ({i}, {j}) out of range");
-        let dx = px[i] - px[j];
-        let dy = py[i] - py[j];
-        let d2 = dx * dx + dy * dy;
-        let (ai, aj) = (prad[i], prad[j]);
-        let sum = ai + aj;
-        if !bonded[k] && d2 >= sum * sum {
-            // open, unbonded: no force, spring reset
-            xi[k] = 0.0;
-            fx[k] = 0.0;
-            fy[k] = 0.0;
-            ti[k] = 0.0;
-            tj[k] = 0.0;
-            continue;
+    // the block's disc sums, also cut to one length
+    let first = out.first_disc;
+    let nb = out.fx.len();
+    let (sfx, sfy, stq) = (&mut out.fx[..], &mut out.fy[..nb], &mut out.torque[..nb]);
+    let mut g = Geometry::default();
+    let mut t0 = 0;
+    while t0 < n {
+        let t1 = (t0 + TILE).min(n);
+        // Pass 1, the geometry of the tile's pairs: no branch on the data and no
+        // pair depends on another, so the long chain of each (square root,
+        // division) overlaps with the next ones'. Open pairs are computed too and
+        // not used: cheaper than a branch that a deposit would mispredict.
+        for (t, k) in (t0..t1).enumerate() {
+            let (i, j) = (ci[k] as usize, cj[k] as usize);
+            assert!(i < np && j < np, "pair ({i}, {j}) out of range");
+            let dx = px[i] - px[j];
+            let dy = py[i] - py[j];
+            let d2 = dx * dx + dy * dy;
+            let (ai, aj) = (prad[i], prad[j]);
+            let sum = ai + aj;
+            // open and unbonded: no force
+            g.open[t] = !bonded[k] && d2 >= sum * sum;
+            let d = d2.sqrt();
+            let (nx, ny) = (dx / d, dy / d);
+            let (tx, ty) = (-ny, nx);
+            let delta = sum - d;
+            let dvx = pvx[i] - pvx[j];
+            let dvy = pvy[i] - pvy[j];
+            let (li, lj) = (ai - 0.5 * delta, aj - 0.5 * delta);
+            let mut vt = dvx * tx + dvy * ty;
+            if cfg.rotation {
+                vt -= li * pomega[i] + lj * pomega[j];
+            }
+            g.nx[t] = nx;
+            g.ny[t] = ny;
+            g.delta[t] = delta;
+            g.vt[t] = vt;
+            g.vn[t] = dvx * nx + dvy * ny;
+            g.li[t] = li;
+            g.lj[t] = lj;
+            g.a_min[t] = ai.min(aj);
         }
-        let d = d2.sqrt();
-        let (nx, ny) = (dx / d, dy / d);
-        let (tx, ty) = (-ny, nx);
-        let delta = sum - d;
-        let dvx = pvx[i] - pvx[j];
-        let dvy = pvy[i] - pvy[j];
-        let (li, lj) = (ai - 0.5 * delta, aj - 0.5 * delta);
-        let mut vt = dvx * tx + dvy * ty;
-        if cfg.rotation {
-            vt -= li * pomega[i] + lj * pomega[j];
-        }
-        let (f, br) = pair_force(law, &mut bonded[k], &mut xi[k], delta, vt, dt);
-        if let Some(mode) = br {
-            broke[k] = match mode {
-                BreakMode::Tensile => 1,
-                BreakMode::Shear => 2,
-            };
-            s.breaks += 1;
-        }
-        let mut f_n = f.f_n;
-        if contact_damping && (f_n != 0.0 || bonded[k]) {
-            let k_n = if delta > 0.0 {
-                law.kn_compression
+        // Pass 2, the law, in pair order.
+        for (t, k) in (t0..t1).enumerate() {
+            if g.open[t] {
+                // open, unbonded: no force, spring reset
+                xi[k] = 0.0;
+                fx[k] = 0.0;
+                fy[k] = 0.0;
+                if cj[k] as usize - first >= nb {
+                    // a cross pair still fills its slot, with nothing
+                    let c = out.next_cross;
+                    out.cross_fx[c] = 0.0;
+                    out.cross_fy[c] = 0.0;
+                    out.cross_torque[c] = 0.0;
+                    out.next_cross = c + 1;
+                }
+                continue;
+            }
+            let (nx, ny, delta) = (g.nx[t], g.ny[t], g.delta[t]);
+            let (tx, ty) = (-ny, nx);
+            let (f, br) = pair_force(law, &mut bonded[k], &mut xi[k], delta, g.vt[t], dt);
+            if let Some(mode) = br {
+                broke[k] = match mode {
+                    BreakMode::Tensile => 1,
+                    BreakMode::Shear => 2,
+                };
+                s.breaks += 1;
+            }
+            let (i, j) = (ci[k] as usize, cj[k] as usize);
+            let mut f_n = f.f_n;
+            if contact_damping && (f_n != 0.0 || bonded[k]) {
+                let k_n = if delta > 0.0 {
+                    law.kn_compression
+                } else {
+                    law.kn_tension
+                };
+                let m_eff = pmass[i] * pmass[j] / (pmass[i] + pmass[j]);
+                f_n -= 2.0 * cfg.damping.gamma * (m_eff * k_n).sqrt() * g.vn[t];
+            }
+            let (f_x, f_y) = (f_n * nx + f.f_t * tx, f_n * ny + f.f_t * ty);
+            fx[k] = f_x;
+            fy[k] = f_y;
+            // i is in the block; j is in it too unless the pair crosses into a later one
+            let (il, jl) = (i - first, j - first);
+            sfx[il] += f_x;
+            sfy[il] += f_y;
+            stq[il] += -g.li[t] * f.f_t;
+            if jl < nb {
+                sfx[jl] -= f_x;
+                sfy[jl] -= f_y;
+                stq[jl] += -g.lj[t] * f.f_t;
             } else {
-                law.kn_tension
-            };
-            let m_eff = pmass[i] * pmass[j] / (pmass[i] + pmass[j]);
-            let vn = dvx * nx + dvy * ny;
-            f_n -= 2.0 * cfg.damping.gamma * (m_eff * k_n).sqrt() * vn;
+                let c = out.next_cross;
+                out.cross_fx[c] = f_x;
+                out.cross_fy[c] = f_y;
+                out.cross_torque[c] = -g.lj[t] * f.f_t;
+                out.next_cross = c + 1;
+            }
+            if MEASURE && (f_n != 0.0 || f.f_t != 0.0) {
+                s.loaded += 1;
+                s.force_sum += (f_n * f_n + f.f_t * f.f_t).sqrt();
+            }
+            // divide only for a new maximum (rare after the first pairs of a chunk)
+            let a_min = g.a_min[t];
+            if delta > s.max_overlap_ratio * a_min {
+                s.max_overlap_ratio = delta / a_min;
+            }
         }
-        fx[k] = f_n * nx + f.f_t * tx;
-        fy[k] = f_n * ny + f.f_t * ty;
-        ti[k] = -li * f.f_t;
-        tj[k] = -lj * f.f_t;
-        if f_n != 0.0 || f.f_t != 0.0 {
-            s.loaded += 1;
-            s.force_sum += (f_n * f_n + f.f_t * f.f_t).sqrt();
-        }
-        // divide only for a new maximum (rare after the first pairs of a chunk)
-        let a_min = ai.min(aj);
-        if delta > s.max_overlap_ratio * a_min {
-            s.max_overlap_ratio = delta / a_min;
-        }
+        t0 = t1;
     }
     s
+}
+
+/// Pairs per tile of the contact pass.
+const TILE: usize = 128;
+
+/// The geometry of one tile of pairs, between the contact pass's two loops.
+struct Geometry {
+    open: [bool; TILE],
+    nx: [f64; TILE],
+    ny: [f64; TILE],
+    delta: [f64; TILE],
+    /// Tangential and normal relative velocity, m/s.
+    vt: [f64; TILE],
+    vn: [f64; TILE],
+    /// Distance from each centre to the contact point, m.
+    li: [f64; TILE],
+    lj: [f64; TILE],
+    /// Smaller radius of the pair, m.
+    a_min: [f64; TILE],
+}
+
+impl Default for Geometry {
+    fn default() -> Self {
+        let z = [0.0; TILE];
+        Geometry {
+            open: [false; TILE],
+            nx: z,
+            ny: z,
+            delta: z,
+            vt: z,
+            vn: z,
+            li: z,
+            lj: z,
+            a_min: z,
+        }
+    }
 }
 
 /// Read-only inputs of the particle pass.
@@ -736,7 +972,7 @@ fn sign(v: f64) -> f64 {
 
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn particle_chunk(
+fn particle_chunk<const MEASURE: bool>(
     sh: &Shared,
     start: usize,
     x: &mut [f64],
@@ -763,16 +999,23 @@ fn particle_chunk(
         &mut omega[..n],
         &mut torque[..n],
     );
-    let wall_xi = &mut wall_xi[..n * WALLS];
+    // without wall friction there are no springs: each contact uses a zero one
+    let has_springs = !wall_xi.is_empty();
+    let wall_xi = &mut wall_xi[..if has_springs { n * WALLS } else { 0 }];
+    let mut no_spring: f64;
     let radius = &sh.radius[start..end];
     let mass = &sh.mass[start..end];
     let inv_mass = &sh.inv_mass[start..end];
     let inv_inertia = &sh.inv_inertia[start..end];
     let (x_ref, y_ref) = (&sh.x_ref[start..end], &sh.y_ref[start..end]);
-    let adj_start = &c.adj_start[start..=end];
-    let (cfx, cfy) = (&c.fx[..], &c.fy[..]);
-    let (cti, ctj) = (&c.torque_i[..cfx.len()], &c.torque_j[..cfx.len()]);
-    let cfy = &cfy[..cfx.len()];
+    // the forces of cross pairs on this chunk's discs (none below PARALLEL_MIN)
+    let cross = !c.cross_start.is_empty();
+    let cross_start = if cross {
+        &c.cross_start[start..=end]
+    } else {
+        &[]
+    };
+    let (cross_fx, cross_fy, cross_tq) = (&c.cross_fx[..], &c.cross_fy[..], &c.cross_torque[..]);
     // only the active walls, in wall order (two during a compression test)
     let mut active = [0usize; WALLS];
     let mut n_active = 0;
@@ -787,24 +1030,27 @@ fn particle_chunk(
     // the per-particle sums live in registers, not in `s`, through the loop
     let (mut unbalanced_sum, mut kinetic, mut max_disp_sq) = (0.0f64, 0.0f64, 0.0f64);
     for k in 0..n {
-        let (mut f_x, mut f_y, mut tq) = (0.0, 0.0, 0.0);
-        // the side bit picks the sign and the torque without a branch: a
-        // particle's entries alternate sides unpredictably (x + (-a) == x - a
-        // exactly, so the sums are bit for bit those of the branching form)
-        for &e in &c.adj[adj_start[k] as usize..adj_start[k + 1] as usize] {
-            let pair = (e >> 1) as usize;
-            let j_side = e & 1 == 1;
-            let sg = if j_side { -1.0 } else { 1.0 };
-            f_x += sg * cfx[pair];
-            f_y += sg * cfy[pair];
-            let (t_i, t_j) = (cti[pair], ctj[pair]);
-            tq += if j_side { t_j } else { t_i };
+        // the contact pass left the sums of this disc's pairs in its block here
+        let (mut f_x, mut f_y, mut tq) = (fx[k], fy[k], torque[k]);
+        if cross {
+            let slots = &c.cross_of[cross_start[k] as usize..cross_start[k + 1] as usize];
+            for &slot in slots {
+                let slot = slot as usize;
+                f_x -= cross_fx[slot];
+                f_y -= cross_fy[slot];
+                tq += cross_tq[slot];
+            }
         }
         let a = radius[k];
         for &w in active {
             let wall = &sh.walls[w];
             let delta = a - wall.distance(x[k], y[k]);
-            let xi = &mut wall_xi[k * WALLS + w];
+            let xi = if has_springs {
+                &mut wall_xi[k * WALLS + w]
+            } else {
+                no_spring = 0.0;
+                &mut no_spring
+            };
             if delta <= 0.0 {
                 *xi = 0.0;
                 continue;
@@ -826,14 +1072,18 @@ fn particle_chunk(
             s.wall_touching[w] += 1;
             s.wall_contacts += 1;
             s.max_wall_overlap_ratio = s.max_wall_overlap_ratio.max(delta / a);
-            s.wall_force_sum += (f_n * f_n + f_t * f_t).sqrt();
+            if MEASURE {
+                s.wall_force_sum += (f_n * f_n + f_t * f_t).sqrt();
+            }
         }
         let m = mass[k];
         f_y -= m * cfg.g;
         fx[k] = f_x;
         fy[k] = f_y;
         torque[k] = tq;
-        unbalanced_sum += (f_x * f_x + f_y * f_y).sqrt();
+        if MEASURE {
+            unbalanced_sum += (f_x * f_x + f_y * f_y).sqrt();
+        }
 
         let (mut dx_, mut dy_, mut dt_q) = (0.0, 0.0, 0.0);
         let gamma = cfg.damping.gamma;
@@ -864,7 +1114,13 @@ fn particle_chunk(
         };
         kinetic += 0.5 * m * (vx[k] * vx[k] + vy[k] * vy[k]) + rot;
         let (ddx, ddy) = (x[k] - x_ref[k], y[k] - y_ref[k]);
-        max_disp_sq = max_disp_sq.max(ddx * ddx + ddy * ddy);
+        // a compare, not f64::max: the maximum is rarely replaced, so the branch is
+        // predicted and the loop carries no chain through it (same result: a NaN
+        // is skipped by both)
+        let disp_sq = ddx * ddx + ddy * ddy;
+        if disp_sq > max_disp_sq {
+            max_disp_sq = disp_sq;
+        }
     }
     s.unbalanced_sum = unbalanced_sum;
     s.kinetic = kinetic;

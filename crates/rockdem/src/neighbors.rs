@@ -4,9 +4,15 @@
 //! `(i, j)`, with its state (bond intact, tangential displacement `xi`). It is rebuilt
 //! from a cell grid only when some disc has moved more than half the skin since the last
 //! rebuild, so between rebuilds no pair can come into contact unseen. The state is
-//! carried across a rebuild by merging the two sorted lists. Each particle also gets its
-//! list of pairs (CSR), so that forces are gathered per particle in a fixed order:
-//! the sums do not depend on the number of threads.
+//! carried across a rebuild by merging the two sorted lists.
+//!
+//! The particles are cut into blocks of [`block_len`] discs (one block below
+//! [`PARALLEL_MIN`]). A block owns the pairs whose i it holds, a contiguous run of
+//! the sorted table, and adds their forces into its own discs as it goes, in pair
+//! order. A pair whose j lies in a later block is a *cross pair*: its force on j is
+//! parked in a slot of its own and added by j's block in the particle pass, so no
+//! two blocks ever write the same disc and the sums do not depend on the number of
+//! threads.
 
 use crate::particles::Particles;
 
@@ -22,16 +28,22 @@ pub struct Contacts {
     /// Force on i (global frame) of the last step, N; the force on j is its negative.
     pub fx: Vec<f64>,
     pub fy: Vec<f64>,
-    /// Torques on i and j of the last step, N m (zero without rotation).
-    pub torque_i: Vec<f64>,
-    pub torque_j: Vec<f64>,
     /// Break of the last step: 0 none, 1 tensile, 2 shear.
     pub broke: Vec<u8>,
-    /// Per-particle pair lists: the entries of particle p are
-    /// `adj[adj_start[p]..adj_start[p + 1]]`, each `2 c + side` with side 0 when p is
-    /// the pair's i and 1 when it is j.
-    pub adj_start: Vec<u32>,
-    pub adj: Vec<u32>,
+    /// The pairs of block b are `block_pairs[b]..block_pairs[b + 1]`.
+    pub block_pairs: Vec<u32>,
+    /// The cross-pair slots filled by block b are `block_cross[b]..block_cross[b + 1]`,
+    /// one per cross pair in pair order.
+    pub block_cross: Vec<u32>,
+    /// Force on j (N) and torque on j (N m) of every cross pair, of the last step.
+    pub cross_fx: Vec<f64>,
+    pub cross_fy: Vec<f64>,
+    pub cross_torque: Vec<f64>,
+    /// The cross slots that act on particle p are
+    /// `cross_of[cross_start[p]..cross_start[p + 1]]`, in pair order (empty when
+    /// there is no cross pair).
+    pub cross_start: Vec<u32>,
+    pub cross_of: Vec<u32>,
 }
 
 impl Contacts {
@@ -53,11 +65,14 @@ impl Contacts {
         self.xi.clear();
         self.fx.clear();
         self.fy.clear();
-        self.torque_i.clear();
-        self.torque_j.clear();
         self.broke.clear();
-        self.adj_start.clear();
-        self.adj.clear();
+        self.block_pairs.clear();
+        self.block_cross.clear();
+        self.cross_fx.clear();
+        self.cross_fy.clear();
+        self.cross_torque.clear();
+        self.cross_start.clear();
+        self.cross_of.clear();
     }
 
     /// Number of intact bonds.
@@ -80,8 +95,6 @@ pub struct NeighborSearch {
     cell_of: Vec<u32>,
     scratch: Vec<u32>,
     fill: Vec<u32>,
-    /// The previous pair table, kept so that rebuilds reuse its buffers.
-    spare: Contacts,
     /// How many rebuilds so far.
     pub rebuilds: u64,
 }
@@ -119,11 +132,26 @@ impl NeighborSearch {
         self.x_ref.extend_from_slice(&p.x);
         self.y_ref.clear();
         self.y_ref.extend_from_slice(&p.y);
-        // Fill the spare table (its buffers keep their capacity), then swap it in.
-        let mut new = std::mem::take(&mut self.spare);
-        new.clear();
+        // The last step's pair forces are dead (the next contact pass writes them
+        // anew): free them before the new table is built, so that the peak memory
+        // of a rebuild is two tables of pair states, not two whole tables.
+        c.fx = Vec::new();
+        c.fy = Vec::new();
+        c.broke = Vec::new();
+        c.cross_fx = Vec::new();
+        c.cross_fy = Vec::new();
+        c.cross_torque = Vec::new();
+        let capacity = c.len() + c.len() / 16 + 16;
+        let mut new = Contacts {
+            i: Vec::with_capacity(capacity),
+            j: Vec::with_capacity(capacity),
+            bonded: Vec::with_capacity(capacity),
+            xi: Vec::with_capacity(capacity),
+            ..Contacts::default()
+        };
         if n == 0 {
-            self.spare = std::mem::replace(c, new);
+            build_blocks(n, &mut new, &mut self.fill);
+            *c = new;
             return dropped;
         }
         let a_max = p.radius.iter().cloned().fold(0.0, f64::max);
@@ -227,44 +255,94 @@ impl NeighborSearch {
             }
         }
         let m = new.i.len();
-        new.fx.resize(m, 0.0);
-        new.fy.resize(m, 0.0);
-        new.torque_i.resize(m, 0.0);
-        new.torque_j.resize(m, 0.0);
-        new.broke.resize(m, 0);
         dropped.extend(
             (old..c.len())
                 .filter(|&k| c.bonded[k])
                 .map(|k| (c.i[k], c.j[k])),
         );
-        build_adjacency(n, &mut new, &mut self.fill);
-        self.spare = std::mem::replace(c, new);
+        // the old table goes before the new one's force arrays are made
+        *c = Contacts::default();
+        new.fx.resize(m, 0.0);
+        new.fy.resize(m, 0.0);
+        new.broke.resize(m, 0);
+        build_blocks(n, &mut new, &mut self.fill);
+        *c = new;
         dropped
     }
 }
 
-/// Fills the per-particle pair lists (CSR), each in increasing pair order;
-/// `fill` is scratch space.
-pub fn build_adjacency(n: usize, c: &mut Contacts, fill: &mut Vec<u32>) {
-    c.adj_start.clear();
-    c.adj_start.resize(n + 1, 0);
-    for k in 0..c.len() {
-        c.adj_start[c.i[k] as usize + 1] += 1;
-        c.adj_start[c.j[k] as usize + 1] += 1;
+/// Below this many particles the step runs as one block on the calling thread
+/// (the parallel bookkeeping would cost more than it saves).
+pub const PARALLEL_MIN: usize = 16_384;
+/// Particles per block above [`PARALLEL_MIN`]. Fixed, so that sums do not depend
+/// on the number of threads; large enough that few pairs cross a block boundary
+/// (a block of a row-ordered sample is a band several rows high).
+pub const BLOCK: usize = 8192;
+
+/// Particles per block for a sample of `n`.
+pub fn block_len(n: usize) -> usize {
+    if n < PARALLEL_MIN {
+        n.max(1)
+    } else {
+        BLOCK
     }
-    for k in 0..n {
-        c.adj_start[k + 1] += c.adj_start[k];
+}
+
+/// Cuts the sorted table into the blocks of [`block_len`] and lists the cross
+/// pairs; `fill` is scratch space.
+pub fn build_blocks(n: usize, c: &mut Contacts, fill: &mut Vec<u32>) {
+    let len = block_len(n);
+    let blocks = n.div_ceil(len);
+    let block_of = |p: u32| p as usize / len;
+    c.block_pairs.clear();
+    c.block_cross.clear();
+    c.cross_of.clear();
+    c.cross_start.clear();
+    // pairs are sorted by i: each block's pairs are one run
+    let mut k = 0;
+    let mut cross = 0u32;
+    for b in 0..blocks {
+        c.block_pairs.push(k as u32);
+        c.block_cross.push(cross);
+        while k < c.len() && block_of(c.i[k]) == b {
+            if block_of(c.j[k]) != b {
+                cross += 1;
+            }
+            k += 1;
+        }
+    }
+    c.block_pairs.push(k as u32);
+    c.block_cross.push(cross);
+    let m = cross as usize;
+    c.cross_fx.clear();
+    c.cross_fx.resize(m, 0.0);
+    c.cross_fy.clear();
+    c.cross_fy.resize(m, 0.0);
+    c.cross_torque.clear();
+    c.cross_torque.resize(m, 0.0);
+    if m == 0 {
+        return;
+    }
+    c.cross_start.resize(n + 1, 0);
+    for k in 0..c.len() {
+        if block_of(c.i[k]) != block_of(c.j[k]) {
+            c.cross_start[c.j[k] as usize + 1] += 1;
+        }
+    }
+    for p in 0..n {
+        c.cross_start[p + 1] += c.cross_start[p];
     }
     fill.clear();
-    fill.extend_from_slice(&c.adj_start[..n]);
-    c.adj.clear();
-    c.adj.resize(2 * c.len(), 0);
+    fill.extend_from_slice(&c.cross_start[..n]);
+    c.cross_of.resize(m, 0);
+    let mut slot = 0u32;
     for k in 0..c.len() {
-        let (i, j) = (c.i[k] as usize, c.j[k] as usize);
-        c.adj[fill[i] as usize] = 2 * k as u32;
-        fill[i] += 1;
-        c.adj[fill[j] as usize] = 2 * k as u32 + 1;
-        fill[j] += 1;
+        let j = c.j[k] as usize;
+        if block_of(c.i[k]) != block_of(j as u32) {
+            c.cross_of[fill[j] as usize] = slot;
+            fill[j] += 1;
+            slot += 1;
+        }
     }
 }
 
@@ -326,14 +404,53 @@ mod tests {
             assert!(c.bonded[k]);
             assert_eq!(c.xi[k], xi);
         }
-        // adjacency lists every pair twice, once per side
-        for q in 0..p.len() {
-            for &e in &c.adj[c.adj_start[q] as usize..c.adj_start[q + 1] as usize] {
-                let k = (e / 2) as usize;
-                let who = if e % 2 == 0 { c.i[k] } else { c.j[k] };
-                assert_eq!(who as usize, q);
+        // one block below PARALLEL_MIN: every pair belongs to it, none crosses
+        assert_eq!(c.block_pairs, vec![0, c.len() as u32]);
+        assert!(c.cross_fx.is_empty() && c.cross_start.is_empty());
+    }
+
+    #[test]
+    fn blocks_own_the_pairs_of_their_i_and_list_every_cross_pair_once() {
+        // a long row-ordered strip of 3 blocks and a bit
+        let (cols, rows) = (64usize, (3 * BLOCK + 500) / 64 + 1);
+        let discs: Vec<Disc> = (0..cols * rows)
+            .map(|k| Disc {
+                x: 2.0 * (k % cols) as f64 + if (k / cols) % 2 == 1 { 1.0 } else { 0.0 },
+                y: 3f64.sqrt() * (k / cols) as f64,
+                r: 1.0,
+            })
+            .collect();
+        let n = discs.len();
+        assert!(n >= PARALLEL_MIN);
+        let p = Particles::from_discs(&discs, 1.0, 1.0);
+        let mut c = Contacts::default();
+        NeighborSearch::new(0.1, 0.0).rebuild(&p, &mut c);
+        let blocks = n.div_ceil(BLOCK);
+        assert_eq!(c.block_pairs.len(), blocks + 1);
+        assert_eq!(*c.block_pairs.last().unwrap() as usize, c.len());
+        let mut expected_cross = vec![];
+        for b in 0..blocks {
+            for k in c.block_pairs[b] as usize..c.block_pairs[b + 1] as usize {
+                assert_eq!(c.i[k] as usize / BLOCK, b);
+                if c.j[k] as usize / BLOCK != b {
+                    expected_cross.push(k);
+                }
             }
         }
-        assert_eq!(c.adj.len(), 2 * c.len());
+        // a band of rows: only the rows at a boundary cross it
+        assert!(!expected_cross.is_empty() && expected_cross.len() < c.len() / 10);
+        assert_eq!(c.cross_fx.len(), expected_cross.len());
+        // slot s is the s-th cross pair; each j lists its slots in increasing order
+        let mut seen = vec![false; expected_cross.len()];
+        for q in 0..n {
+            let slots = &c.cross_of[c.cross_start[q] as usize..c.cross_start[q + 1] as usize];
+            assert!(slots.windows(2).all(|w| w[0] < w[1]));
+            for &s in slots {
+                assert_eq!(c.j[expected_cross[s as usize]] as usize, q);
+                assert!(!seen[s as usize]);
+                seen[s as usize] = true;
+            }
+        }
+        assert!(seen.iter().all(|&x| x));
     }
 }

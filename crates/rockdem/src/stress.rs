@@ -62,7 +62,7 @@ fn for_each_wall_contact(e: &Engine, mut f: impl FnMut(usize, f64, (f64, f64), (
             }
             let f_n = cfg.k_wall * delta;
             let f_t = if cfg.mu_wall > 0.0 {
-                -cfg.law.kt * e.wall_xi[i * WALLS + w]
+                -cfg.law.kt * e.wall_xi.get(i * WALLS + w).copied().unwrap_or(0.0)
             } else {
                 0.0
             };

@@ -9,13 +9,14 @@ fn bits(v: &[f64]) -> Vec<u64> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
-/// A bonded lattice large enough for the parallel path (several chunks), loaded
-/// hard enough to break bonds, stepped on `threads` threads.
+/// A bonded lattice large enough for the parallel path (three blocks of discs,
+/// pairs crossing between them), loaded hard enough to break bonds, stepped on
+/// `threads` threads.
 fn loaded_lattice(threads: usize) -> Engine {
     let mut p = Params::default();
     p.sample.kind = SampleKind::Triangular;
-    p.sample.columns = 100;
-    p.sample.rows = 90;
+    p.sample.columns = 200;
+    p.sample.rows = 130;
     p.contact.dcrit_ratio = 2e-5;
     p.contact.kt_ratio = 0.3;
     p.contact.rotation = true;
@@ -26,8 +27,8 @@ fn loaded_lattice(threads: usize) -> Engine {
         rockdem::sample::test_config(&p),
     );
     assert!(
-        e.particles.len() >= 4 * rockdem::engine::CHUNK,
-        "exercise the parallel path"
+        e.particles.len() >= rockdem::neighbors::PARALLEL_MIN + rockdem::neighbors::BLOCK,
+        "exercise the parallel path with several blocks"
     );
     e.bond_all();
     let (_, top) = e.particles.y_extent();
@@ -61,6 +62,56 @@ fn one_and_two_threads_give_the_same_bits() {
         b.wall(WallId::Top).fy.to_bits()
     );
     assert_eq!(a.stats, b.stats);
+}
+
+/// Newton's third law across blocks: with no wall and no gravity, the force on
+/// every disc is the sum of its pair forces, +f as a pair's i and -f as its j,
+/// whether the pair lies inside one block or crosses into another.
+#[test]
+fn every_disc_feels_the_sum_of_its_pair_forces_across_blocks() {
+    let mut p = Params::default();
+    p.sample.kind = SampleKind::Triangular;
+    p.sample.columns = 128;
+    p.sample.rows = 2 * rockdem::neighbors::BLOCK / 128 + 40;
+    p.gravity.g = 0.0;
+    p.contact.rotation = true;
+    let discs = rockdem::sample::triangular(&p);
+    let mut e = Engine::new(
+        Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
+        rockdem::sample::test_config(&p),
+    );
+    e.bond_all();
+    // a deterministic velocity field that strains and spins the lattice
+    for q in 0..e.particles.len() {
+        let (x, y) = (e.particles.x[q], e.particles.y[q]);
+        e.particles.vx[q] = 1e-3 * (y * 0.013).sin();
+        e.particles.vy[q] = 1e-3 * (x * 0.021).cos();
+    }
+    e.run(20);
+    e.step();
+    let (pp, c) = (&e.particles, &e.contacts);
+    assert!(!c.cross_fx.is_empty(), "some pairs cross a block boundary");
+    let n = pp.len();
+    let (mut fx, mut fy) = (vec![0.0; n], vec![0.0; n]);
+    for k in 0..c.len() {
+        let (i, j) = (c.i[k] as usize, c.j[k] as usize);
+        fx[i] += c.fx[k];
+        fy[i] += c.fy[k];
+        fx[j] -= c.fx[k];
+        fy[j] -= c.fy[k];
+    }
+    let scale = c.fx.iter().chain(&c.fy).fold(0.0f64, |m, f| m.max(f.abs()));
+    assert!(scale > 0.0, "the pairs carry force");
+    for q in 0..n {
+        assert!(
+            (pp.fx[q] - fx[q]).abs() <= 1e-12 * scale && (pp.fy[q] - fy[q]).abs() <= 1e-12 * scale,
+            "disc {q}: engine ({}, {}) against the pair sum ({}, {})",
+            pp.fx[q],
+            pp.fy[q],
+            fx[q],
+            fy[q]
+        );
+    }
 }
 
 fn small_run() -> rockdem::ucs::UcsResult {
