@@ -10,7 +10,7 @@ use std::time::Instant;
 /// Prepares a sample from `params` and returns it ready for loading.
 fn sample(params: &Params) -> Result<Sample, Failure> {
     let (discs, steps) = packing_discs(params, &mut Silent)?;
-    Ok(prepare(params, &discs, steps, &mut Silent)?)
+    Ok(prepare(params, discs, steps, &mut Silent)?)
 }
 
 /// Loads `sample` on for `steps` steps on `threads` threads; ns per

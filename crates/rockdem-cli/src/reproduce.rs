@@ -270,7 +270,7 @@ pub fn run(dir: &Path, threads: Option<usize>) -> Result<(), Failure> {
                 }
             };
             made.and_then(|(discs, steps)| {
-                let sample = rockdem::sample::prepare(p, &discs, steps, &mut obs)?;
+                let sample = rockdem::sample::prepare(p, discs, steps, &mut obs)?;
                 rockdem::ucs::run_ucs(p, sample, &mut obs)
             })
         }

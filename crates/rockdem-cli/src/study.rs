@@ -339,7 +339,7 @@ pub fn run_case(dir: &Path, case: &Case, visuals: &Visuals) -> Result<(), Failur
             settings,
             &staging,
         )?);
-        let sample = rockdem::sample::prepare(&case.params, &discs, dep_steps, &mut obs)?;
+        let sample = rockdem::sample::prepare(&case.params, discs, dep_steps, &mut obs)?;
         let result = rockdem::ucs::run_ucs(&case.params, sample, &mut obs);
         let captured = obs.0.finish();
         let result = match result {
@@ -349,7 +349,7 @@ pub fn run_case(dir: &Path, case: &Case, visuals: &Visuals) -> Result<(), Failur
         (result, Some(captured?))
     } else {
         let stop = &mut crate::interrupt::Stop;
-        let sample = rockdem::sample::prepare(&case.params, &discs, dep_steps, stop)?;
+        let sample = rockdem::sample::prepare(&case.params, discs, dep_steps, stop)?;
         (rockdem::ucs::run_ucs(&case.params, sample, stop)?, None)
     };
     let mut summary = output::summary(&case.params, &result, started.elapsed().as_secs_f64(), 1);

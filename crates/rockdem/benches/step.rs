@@ -17,7 +17,7 @@ fn lattice(discs: usize) -> rockdem::sample::Sample {
     // no gravity: the lattice is at rest as built
     p.gravity.g = 0.0;
     let (d, steps) = rockdem::sample::packing_discs(&p, &mut Silent).expect("a lattice builds");
-    let mut s = rockdem::sample::prepare(&p, &d, steps, &mut Silent).expect("a lattice bonds");
+    let mut s = rockdem::sample::prepare(&p, d, steps, &mut Silent).expect("a lattice bonds");
     s.engine.wall_mut(WallId::Top).normal_velocity = p.loading.platen_velocity;
     s
 }

@@ -23,8 +23,7 @@ fn main() {
     p.sample.rows = discs.div_ceil(side);
     p.gravity.g = 0.0;
     let (d, dep) = rockdem::sample::packing_discs(&p, &mut Silent).expect("a lattice");
-    let mut s = rockdem::sample::prepare(&p, &d, dep, &mut Silent).expect("bonded");
-    drop(d);
+    let mut s = rockdem::sample::prepare(&p, d, dep, &mut Silent).expect("bonded");
     let e = &mut s.engine;
     e.wall_mut(WallId::Top).normal_velocity = p.loading.platen_velocity;
     let n = e.particles.len() as f64;

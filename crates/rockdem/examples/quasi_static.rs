@@ -37,7 +37,7 @@ fn main() {
             r
         }
     };
-    let s = rockdem::sample::prepare(&p, &discs, dep, &mut Silent).unwrap();
+    let s = rockdem::sample::prepare(&p, discs, dep, &mut Silent).unwrap();
     println!(
         "deposit {dep} steps, release {} steps, {} discs, {} bonds, packing {:.3}, {:?}",
         s.report.release_steps,

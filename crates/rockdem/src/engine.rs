@@ -883,11 +883,16 @@ fn contact_chunk<const MEASURE: bool>(
             let (il, jl) = (i - first, j - first);
             sfx[il] += f_x;
             sfy[il] += f_y;
-            stq[il] += -g.li[t] * f.f_t;
+            // torques only with rotation: without it no disc turns and no torque is read
+            if cfg.rotation {
+                stq[il] += -g.li[t] * f.f_t;
+            }
             if jl < nb {
                 sfx[jl] -= f_x;
                 sfy[jl] -= f_y;
-                stq[jl] += -g.lj[t] * f.f_t;
+                if cfg.rotation {
+                    stq[jl] += -g.lj[t] * f.f_t;
+                }
             } else {
                 let c = out.next_cross;
                 out.cross_fx[c] = f_x;

@@ -7,7 +7,7 @@
 //! carried across a rebuild by merging the two sorted lists.
 //!
 //! The particles are cut into blocks of [`block_len`] discs (one block below
-//! [`PARALLEL_MIN`]). A block owns the pairs whose i it holds, a contiguous run of
+//! [`PARALLEL_MIN`], at most [`MAX_BLOCKS`]). A block owns the pairs whose i it holds, a contiguous run of
 //! the sorted table, and adds their forces into its own discs as it goes, in pair
 //! order. A pair whose j lies in a later block is a *cross pair*: its force on j is
 //! parked in a slot of its own and added by j's block in the particle pass, so no
@@ -204,34 +204,39 @@ impl NeighborSearch {
         for i in 0..n {
             let ci = self.cell_of[i] as usize;
             let (cx, cy) = ((ci % nx) as isize, (ci / nx) as isize);
+            // every disc of the 3 x 3 cells is a candidate; the kept ones are
+            // written without a branch (which would be mispredicted on about half
+            // of them): each overwrites the slot until one is kept
+            let (y0, y1) = (cy.max(1) - 1, (cy + 1).min(ny as isize - 1));
+            let (x0, x1) = (cx.max(1) - 1, (cx + 1).min(nx as isize - 1));
+            let row = |yy: isize| {
+                let first = yy as usize * nx;
+                (first + x0 as usize, first + x1 as usize)
+            };
+            let total: usize = (y0..=y1)
+                .map(|yy| {
+                    let (a, b) = row(yy);
+                    (self.cell_start[b + 1] - self.cell_start[a]) as usize
+                })
+                .sum();
             self.scratch.clear();
-            for dy in -1..=1isize {
-                let yy = cy + dy;
-                if yy < 0 || yy >= ny as isize {
-                    continue;
-                }
-                for dx in -1..=1isize {
-                    let xx = cx + dx;
-                    if xx < 0 || xx >= nx as isize {
-                        continue;
-                    }
-                    let cc = yy as usize * nx + xx as usize;
-                    for &jj in &self.cell_items
-                        [self.cell_start[cc] as usize..self.cell_start[cc + 1] as usize]
-                    {
-                        let j = jj as usize;
-                        if j <= i {
-                            continue;
-                        }
-                        let ddx = p.x[i] - p.x[j];
-                        let ddy = p.y[i] - p.y[j];
-                        let reach = p.radius[i] + p.radius[j] + self.reach + self.skin;
-                        if ddx * ddx + ddy * ddy < reach * reach {
-                            self.scratch.push(jj);
-                        }
-                    }
+            self.scratch.resize(total + 1, 0);
+            let mut kept = 0;
+            for yy in y0..=y1 {
+                // the cells of one row are adjacent in the cell list: one run
+                let (a, b) = row(yy);
+                for &jj in
+                    &self.cell_items[self.cell_start[a] as usize..self.cell_start[b + 1] as usize]
+                {
+                    let j = jj as usize;
+                    let ddx = p.x[i] - p.x[j];
+                    let ddy = p.y[i] - p.y[j];
+                    let reach = p.radius[i] + p.radius[j] + self.reach + self.skin;
+                    self.scratch[kept] = jj;
+                    kept += usize::from((j > i) & (ddx * ddx + ddy * ddy < reach * reach));
                 }
             }
+            self.scratch.truncate(kept);
             self.scratch.sort_unstable();
             for &jj in &self.scratch {
                 // advance the old list to (i, jj), carrying the state of a matching pair
@@ -273,18 +278,20 @@ impl NeighborSearch {
 
 /// Below this many particles the step runs as one block on the calling thread
 /// (the parallel bookkeeping would cost more than it saves).
-pub const PARALLEL_MIN: usize = 16_384;
-/// Particles per block above [`PARALLEL_MIN`]. Fixed, so that sums do not depend
-/// on the number of threads; large enough that few pairs cross a block boundary
-/// (a block of a row-ordered sample is a band several rows high).
-pub const BLOCK: usize = 8192;
+pub const PARALLEL_MIN: usize = 8192;
+/// Fewest discs in a block above [`PARALLEL_MIN`].
+pub const MIN_BLOCK: usize = 4096;
+/// Most blocks: above 64 * 4096 discs the blocks grow instead, so that few pairs
+/// cross a block boundary (a block of a row-ordered sample is a band of rows).
+pub const MAX_BLOCKS: usize = 64;
 
-/// Particles per block for a sample of `n`.
+/// Discs per block for a sample of `n`: a function of `n` only, so that the sums
+/// do not depend on the number of threads.
 pub fn block_len(n: usize) -> usize {
     if n < PARALLEL_MIN {
         n.max(1)
     } else {
-        BLOCK
+        MIN_BLOCK.max(n.div_ceil(MAX_BLOCKS))
     }
 }
 
@@ -412,7 +419,7 @@ mod tests {
     #[test]
     fn blocks_own_the_pairs_of_their_i_and_list_every_cross_pair_once() {
         // a long row-ordered strip of 3 blocks and a bit
-        let (cols, rows) = (64usize, (3 * BLOCK + 500) / 64 + 1);
+        let (cols, rows) = (64usize, (3 * MIN_BLOCK + 500) / 64 + 1);
         let discs: Vec<Disc> = (0..cols * rows)
             .map(|k| Disc {
                 x: 2.0 * (k % cols) as f64 + if (k / cols) % 2 == 1 { 1.0 } else { 0.0 },
@@ -425,20 +432,28 @@ mod tests {
         let p = Particles::from_discs(&discs, 1.0, 1.0);
         let mut c = Contacts::default();
         NeighborSearch::new(0.1, 0.0).rebuild(&p, &mut c);
-        let blocks = n.div_ceil(BLOCK);
+        let len = block_len(n);
+        assert_eq!(len, MIN_BLOCK);
+        let blocks = n.div_ceil(len);
         assert_eq!(c.block_pairs.len(), blocks + 1);
         assert_eq!(*c.block_pairs.last().unwrap() as usize, c.len());
         let mut expected_cross = vec![];
         for b in 0..blocks {
             for k in c.block_pairs[b] as usize..c.block_pairs[b + 1] as usize {
-                assert_eq!(c.i[k] as usize / BLOCK, b);
-                if c.j[k] as usize / BLOCK != b {
+                assert_eq!(c.i[k] as usize / len, b);
+                if c.j[k] as usize / len != b {
                     expected_cross.push(k);
                 }
             }
         }
         // a band of rows: only the rows at a boundary cross it
         assert!(!expected_cross.is_empty() && expected_cross.len() < c.len() / 10);
+        for b in 0..blocks {
+            let owned = (c.block_pairs[b] as usize..c.block_pairs[b + 1] as usize)
+                .filter(|&k| c.j[k] as usize / len != b)
+                .count();
+            assert_eq!((c.block_cross[b + 1] - c.block_cross[b]) as usize, owned);
+        }
         assert_eq!(c.cross_fx.len(), expected_cross.len());
         // slot s is the s-th cross pair; each j lists its slots in increasing order
         let mut seen = vec![false; expected_cross.len()];

@@ -21,7 +21,8 @@ pub struct Particles {
     pub fy: Vec<f64>,
     /// Spin, rad/s (stays 0 without rotation).
     pub omega: Vec<f64>,
-    /// Unbalanced torque of the last step, N m.
+    /// Unbalanced torque of the last step, N m (0 without rotation, where it is
+    /// not formed).
     pub torque: Vec<f64>,
     pub radius: Vec<f64>,
     pub mass: Vec<f64>,

@@ -339,10 +339,12 @@ pub fn packing_discs(p: &Params, obs: &mut dyn Observer) -> Result<(Vec<Disc>, u
 }
 
 /// Bonds the discs, removes floaters if asked, releases the side walls, lets the
-/// sample come to rest and puts the top platen on its highest point.
+/// sample come to rest and puts the top platen on its highest point. The discs are
+/// taken, not borrowed: they are freed once the engine holds them, before the
+/// bonding (the peak memory of the preparation: 24 bytes a disc less).
 pub fn prepare(
     p: &Params,
-    discs: &[Disc],
+    discs: Vec<Disc>,
     deposition_steps: u64,
     obs: &mut dyn Observer,
 ) -> Result<Sample, RunError> {
@@ -353,22 +355,28 @@ pub fn prepare(
             cfg,
         );
         e.set_wall(WallId::Bottom, 0.0);
-        let bonds = e.bond_all();
-        (e, bonds)
+        e
     };
-    let (mut e, mut bonds) = make(discs);
+    let mut e = make(&discs);
+    let generated = discs.len();
+    drop(discs);
+    let mut bonds = e.bond_all();
     let mut floaters = 0;
     if p.sample.remove_floaters {
         let per = e.bonds_per_particle();
-        let kept: Vec<Disc> = discs
-            .iter()
+        let kept: Vec<Disc> = e
+            .particles
+            .discs()
+            .into_iter()
             .zip(&per)
             .filter(|(_, &b)| b > 0)
-            .map(|(d, _)| *d)
+            .map(|(d, _)| d)
             .collect();
-        floaters = discs.len() - kept.len();
+        floaters = generated - kept.len();
         if floaters > 0 {
-            (e, bonds) = make(&kept);
+            drop(e);
+            e = make(&kept);
+            bonds = e.bond_all();
         }
     }
     if e.particles.len() < 2 || bonds == 0 {

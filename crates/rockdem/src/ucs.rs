@@ -342,7 +342,7 @@ pub fn servo_velocity(
 /// Prepares the sample from the parameters (deposit or lattice) and runs the test.
 pub fn run(p: &Params, obs: &mut dyn Observer) -> Result<UcsResult, RunError> {
     let (discs, dep_steps) = crate::sample::packing_discs(p, obs)?;
-    let sample = crate::sample::prepare(p, &discs, dep_steps, obs)?;
+    let sample = crate::sample::prepare(p, discs, dep_steps, obs)?;
     run_ucs(p, sample, obs)
 }
 

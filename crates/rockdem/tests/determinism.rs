@@ -9,13 +9,13 @@ fn bits(v: &[f64]) -> Vec<u64> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
-/// A bonded lattice large enough for the parallel path (three blocks of discs,
+/// A bonded lattice large enough for the parallel path (four blocks of discs,
 /// pairs crossing between them), loaded hard enough to break bonds, stepped on
 /// `threads` threads.
 fn loaded_lattice(threads: usize) -> Engine {
     let mut p = Params::default();
     p.sample.kind = SampleKind::Triangular;
-    p.sample.columns = 200;
+    p.sample.columns = 100;
     p.sample.rows = 130;
     p.contact.dcrit_ratio = 2e-5;
     p.contact.kt_ratio = 0.3;
@@ -27,7 +27,7 @@ fn loaded_lattice(threads: usize) -> Engine {
         rockdem::sample::test_config(&p),
     );
     assert!(
-        e.particles.len() >= rockdem::neighbors::PARALLEL_MIN + rockdem::neighbors::BLOCK,
+        e.particles.len() >= 3 * rockdem::neighbors::MIN_BLOCK,
         "exercise the parallel path with several blocks"
     );
     e.bond_all();
@@ -72,7 +72,7 @@ fn every_disc_feels_the_sum_of_its_pair_forces_across_blocks() {
     let mut p = Params::default();
     p.sample.kind = SampleKind::Triangular;
     p.sample.columns = 128;
-    p.sample.rows = 2 * rockdem::neighbors::BLOCK / 128 + 40;
+    p.sample.rows = 2 * rockdem::neighbors::MIN_BLOCK / 128 + 20;
     p.gravity.g = 0.0;
     p.contact.rotation = true;
     let discs = rockdem::sample::triangular(&p);

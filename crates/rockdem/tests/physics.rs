@@ -355,7 +355,7 @@ fn average_stress_obeys_the_virial_theorem_at_rest() {
     let discs = rockdem::sample::generate(&p);
     let packing = rockdem::sample::deposit(&p, &discs, &mut rockdem::run::Silent).unwrap();
     let sample =
-        rockdem::sample::prepare(&p, &packing.discs, packing.steps, &mut rockdem::run::Silent)
+        rockdem::sample::prepare(&p, packing.discs, packing.steps, &mut rockdem::run::Silent)
             .unwrap();
     let mut e = sample.engine;
     // press the top platen a little and let the sample come to rest

@@ -64,7 +64,7 @@ fn initial_stress_is_the_self_weight() {
     // (virial theorem with no platen force): check the first recorded point.
     let p = small();
     let (discs, steps) = rockdem::sample::packing_discs(&p, &mut Silent).unwrap();
-    let s = rockdem::sample::prepare(&p, &discs, steps, &mut Silent).unwrap();
+    let s = rockdem::sample::prepare(&p, discs, steps, &mut Silent).unwrap();
     let mut e = s.engine;
     // the release ends at a force ratio of 1e-3; come closer to rest for a sharp check
     for _ in 0..1000 {
