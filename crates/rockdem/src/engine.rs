@@ -656,7 +656,7 @@ struct Block<'a> {
     cross_torque: &'a mut [f64],
 }
 
-/// Cuts `s` into consecutive runs of the lengths given by consecutive `bounds`.
+/// The first `len` items of `s`, which keeps the rest.
 fn take<'a, T>(s: &mut &'a mut [T], len: usize) -> &'a mut [T] {
     let (head, tail) = std::mem::take(s).split_at_mut(len);
     *s = tail;

@@ -358,22 +358,22 @@ pub fn prepare(
         e
     };
     let mut e = make(&discs);
-    let generated = discs.len();
     drop(discs);
     let mut bonds = e.bond_all();
     let mut floaters = 0;
     if p.sample.remove_floaters {
         let per = e.bonds_per_particle();
-        let kept: Vec<Disc> = e
-            .particles
-            .discs()
-            .into_iter()
-            .zip(&per)
-            .filter(|(_, &b)| b > 0)
-            .map(|(d, _)| d)
-            .collect();
-        floaters = generated - kept.len();
+        floaters = per.iter().filter(|&&b| b == 0).count();
         if floaters > 0 {
+            // only now a copy of the discs (most samples have no floater)
+            let kept: Vec<Disc> = e
+                .particles
+                .discs()
+                .into_iter()
+                .zip(&per)
+                .filter(|(_, &b)| b > 0)
+                .map(|(d, _)| d)
+                .collect();
             drop(e);
             e = make(&kept);
             bonds = e.bond_all();
