@@ -1,7 +1,7 @@
 //! `rockdem bench`: nanoseconds per particle-step of the loading step.
 
 use crate::Failure;
-use rockdem::params::{Params, SampleKind};
+use rockdem::params::Params;
 use rockdem::run::Silent;
 use rockdem::sample::{packing_discs, prepare, Sample};
 use rockdem::walls::WallId;
@@ -121,16 +121,10 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     let ns_4k = time_loading(&mut s4k, &p4k, 1, steps)?;
     drop(s4k);
 
-    let side = (large as f64).sqrt().ceil() as usize;
-    let mut pl = Params::default();
-    pl.sample.kind = SampleKind::Triangular;
-    pl.sample.columns = side;
-    pl.sample.rows = large.div_ceil(side);
-    // no gravity: the lattice is at rest as built, no settling to wait for
-    pl.gravity.g = 0.0;
+    let pl = rockdem::sample::benchmark_lattice(large);
     say(&format!(
         "preparing a bonded triangular lattice of {} discs ...",
-        side * pl.sample.rows
+        pl.sample.columns * pl.sample.rows
     ));
     let mut sl = sample(&pl)?;
     let n_large = sl.engine.particles.len();

@@ -4,18 +4,11 @@
 //! (and a million discs, and the whole default run). Run with `cargo bench -p rockdem`.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use rockdem::params::{Params, SampleKind};
 use rockdem::run::Silent;
 use rockdem::walls::WallId;
 
 fn lattice(discs: usize) -> rockdem::sample::Sample {
-    let side = (discs as f64).sqrt() as usize;
-    let mut p = Params::default();
-    p.sample.kind = SampleKind::Triangular;
-    p.sample.columns = side;
-    p.sample.rows = discs / side;
-    // no gravity: the lattice is at rest as built
-    p.gravity.g = 0.0;
+    let p = rockdem::sample::benchmark_lattice(discs);
     let (d, steps) = rockdem::sample::packing_discs(&p, &mut Silent).expect("a lattice builds");
     let mut s = rockdem::sample::prepare(&p, d, steps, &mut Silent).expect("a lattice bonds");
     s.engine.wall_mut(WallId::Top).normal_velocity = p.loading.platen_velocity;

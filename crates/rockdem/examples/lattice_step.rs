@@ -2,7 +2,6 @@
 //! `cargo run --release -p rockdem --example lattice_step -- DISCS STEPS THREADS`
 //! (defaults 1000000 500 1). Prints ns per particle-step of three timed runs and
 //! the neighbour rebuilds they took.
-use rockdem::params::{Params, SampleKind};
 use rockdem::run::Silent;
 use rockdem::walls::WallId;
 
@@ -16,12 +15,7 @@ fn main() {
         a.get(1).copied().unwrap_or(500) as u64,
         a.get(2).copied().unwrap_or(1),
     );
-    let side = (discs as f64).sqrt().ceil() as usize;
-    let mut p = Params::default();
-    p.sample.kind = SampleKind::Triangular;
-    p.sample.columns = side;
-    p.sample.rows = discs.div_ceil(side);
-    p.gravity.g = 0.0;
+    let p = rockdem::sample::benchmark_lattice(discs);
     let (d, dep) = rockdem::sample::packing_discs(&p, &mut Silent).expect("a lattice");
     let mut s = rockdem::sample::prepare(&p, d, dep, &mut Silent).expect("bonded");
     let e = &mut s.engine;

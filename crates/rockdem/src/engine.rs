@@ -246,6 +246,12 @@ impl Engine {
         }
     }
 
+    /// Tangential spring of disc `i` on wall `w`, m (zero without wall friction,
+    /// where none is held).
+    pub fn wall_spring(&self, i: usize, w: usize) -> f64 {
+        self.wall_xi.get(i * WALLS + w).copied().unwrap_or(0.0)
+    }
+
     /// The wall `id`.
     pub fn wall(&self, id: WallId) -> &Wall {
         &self.walls[id as usize]
@@ -592,7 +598,7 @@ impl Engine {
             for i in 0..p.len() {
                 let delta = p.radius[i] - wall.distance(p.x[i], p.y[i]);
                 if delta > 0.0 {
-                    let xi = self.wall_xi.get(i * WALLS + w).copied().unwrap_or(0.0);
+                    let xi = self.wall_spring(i, w);
                     e += 0.5 * self.config.k_wall * delta * delta
                         + 0.5 * self.config.law.kt * xi * xi;
                 }
@@ -634,12 +640,11 @@ struct Kinematics<'a> {
     mass: &'a [f64],
 }
 
-/// One block of the contact pass: its run of the pair table, the force sums of its
-/// discs and its cross-pair slots.
+/// One block of the contact pass: its run of the pair table, and where its pairs'
+/// forces go.
 struct Block<'a> {
-    /// Index of the block's first pair and of its first disc.
+    /// Index of the block's first pair.
     first_pair: usize,
-    first_disc: usize,
     i: &'a [u32],
     j: &'a [u32],
     bonded: &'a mut [bool],
@@ -647,13 +652,7 @@ struct Block<'a> {
     fx: &'a mut [f64],
     fy: &'a mut [f64],
     broke: &'a mut [u8],
-    /// Pair force and torque sums of the block's discs.
-    disc_fx: &'a mut [f64],
-    disc_fy: &'a mut [f64],
-    disc_torque: &'a mut [f64],
-    cross_fx: &'a mut [f64],
-    cross_fy: &'a mut [f64],
-    cross_torque: &'a mut [f64],
+    out: Accumulator<'a>,
 }
 
 /// The first `len` items of `s`, which keeps the rest.
@@ -686,7 +685,6 @@ fn split_blocks<'a>(
             let discs = len.min(n - b * len);
             Block {
                 first_pair: p0,
-                first_disc: b * len,
                 i: &c.i[p0..p1],
                 j: &c.j[p0..p1],
                 bonded: take(&mut bonded, p1 - p0),
@@ -694,12 +692,18 @@ fn split_blocks<'a>(
                 fx: take(&mut fx, p1 - p0),
                 fy: take(&mut fy, p1 - p0),
                 broke: take(&mut broke, p1 - p0),
-                disc_fx: take(&mut dfx, discs),
-                disc_fy: take(&mut dfy, discs),
-                disc_torque: take(&mut dtq, discs),
-                cross_fx: take(&mut cfx, cross),
-                cross_fy: take(&mut cfy, cross),
-                cross_torque: take(&mut ctq, cross),
+                out: Accumulator {
+                    first_disc: b * len,
+                    fx: take(&mut dfx, discs),
+                    fy: take(&mut dfy, discs),
+                    torque: take(&mut dtq, discs),
+                    cross: CrossSlots {
+                        fx: take(&mut cfx, cross),
+                        fy: take(&mut cfy, cross),
+                        torque: take(&mut ctq, cross),
+                        next: 0,
+                    },
+                },
             }
         })
         .collect()
@@ -714,20 +718,11 @@ fn contact_block<const MEASURE: bool>(
     kin: &Kinematics,
     b: Block,
 ) -> ContactSums {
-    b.disc_fx.fill(0.0);
-    b.disc_fy.fill(0.0);
-    b.disc_torque.fill(0.0);
+    let mut out = b.out;
+    out.fx.fill(0.0);
+    out.fy.fill(0.0);
+    out.torque.fill(0.0);
     let mut sums = ContactSums::default();
-    let mut out = Accumulator {
-        first_disc: b.first_disc,
-        fx: b.disc_fx,
-        fy: b.disc_fy,
-        torque: b.disc_torque,
-        cross_fx: b.cross_fx,
-        cross_fy: b.cross_fy,
-        cross_torque: b.cross_torque,
-        next_cross: 0,
-    };
     let m = b.i.len();
     let mut k0 = 0;
     // chunks aligned on the table's pair index, as the sums were before blocks
@@ -750,8 +745,8 @@ fn contact_block<const MEASURE: bool>(
         k0 = k1;
     }
     assert_eq!(
-        out.next_cross,
-        out.cross_fx.len(),
+        out.cross.next,
+        out.cross.fx.len(),
         "every cross slot filled"
     );
     sums
@@ -761,13 +756,32 @@ fn contact_block<const MEASURE: bool>(
 /// or a cross slot for a j outside the block.
 struct Accumulator<'a> {
     first_disc: usize,
+    /// Pair force and torque sums of the block's discs.
     fx: &'a mut [f64],
     fy: &'a mut [f64],
     torque: &'a mut [f64],
-    cross_fx: &'a mut [f64],
-    cross_fy: &'a mut [f64],
-    cross_torque: &'a mut [f64],
-    next_cross: usize,
+    cross: CrossSlots<'a>,
+}
+
+/// The block's cross-pair slots, filled in pair order: force and torque on j.
+struct CrossSlots<'a> {
+    fx: &'a mut [f64],
+    fy: &'a mut [f64],
+    torque: &'a mut [f64],
+    /// The next slot to fill.
+    next: usize,
+}
+
+impl CrossSlots<'_> {
+    /// Fills the next slot.
+    #[inline(always)]
+    fn push(&mut self, fx: f64, fy: f64, torque: f64) {
+        let c = self.next;
+        self.fx[c] = fx;
+        self.fy[c] = fy;
+        self.torque[c] = torque;
+        self.next = c + 1;
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -799,7 +813,7 @@ fn contact_chunk<const MEASURE: bool>(
     // the block's disc sums, also cut to one length
     let first = out.first_disc;
     let nb = out.fx.len();
-    let (sfx, sfy, stq) = (&mut out.fx[..], &mut out.fy[..nb], &mut out.torque[..nb]);
+    let (sfx, sfy, stq) = (&mut out.fx[..nb], &mut out.fy[..nb], &mut out.torque[..nb]);
     let mut g = Geometry::default();
     let mut t0 = 0;
     while t0 < n {
@@ -847,11 +861,7 @@ fn contact_chunk<const MEASURE: bool>(
                 fy[k] = 0.0;
                 if cj[k] as usize - first >= nb {
                     // a cross pair still fills its slot, with nothing
-                    let c = out.next_cross;
-                    out.cross_fx[c] = 0.0;
-                    out.cross_fy[c] = 0.0;
-                    out.cross_torque[c] = 0.0;
-                    out.next_cross = c + 1;
+                    out.cross.push(0.0, 0.0, 0.0);
                 }
                 continue;
             }
@@ -894,11 +904,7 @@ fn contact_chunk<const MEASURE: bool>(
                     stq[jl] += -g.lj[t] * f.f_t;
                 }
             } else {
-                let c = out.next_cross;
-                out.cross_fx[c] = f_x;
-                out.cross_fy[c] = f_y;
-                out.cross_torque[c] = -g.lj[t] * f.f_t;
-                out.next_cross = c + 1;
+                out.cross.push(f_x, f_y, -g.lj[t] * f.f_t);
             }
             if MEASURE && (f_n != 0.0 || f.f_t != 0.0) {
                 s.loaded += 1;

@@ -144,6 +144,19 @@ pub fn generate(p: &Params) -> Vec<Disc> {
         .collect()
 }
 
+/// The parameters of the benchmark sample: a near-square bonded triangular lattice
+/// of at least `discs` discs (the default law and loading), without gravity, so
+/// that it is at rest as built and needs no settling.
+pub fn benchmark_lattice(discs: usize) -> Params {
+    let side = (discs as f64).sqrt().ceil() as usize;
+    let mut p = Params::default();
+    p.sample.kind = SampleKind::Triangular;
+    p.sample.columns = side;
+    p.sample.rows = discs.div_ceil(side.max(1));
+    p.gravity.g = 0.0;
+    p
+}
+
 /// A perfect triangular lattice of `columns x rows` equal discs of radius `radius_max`,
 /// touching, resting on y = 0; odd rows are shifted by one radius.
 pub fn triangular(p: &Params) -> Vec<Disc> {

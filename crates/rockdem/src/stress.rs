@@ -2,7 +2,6 @@
 //! from particle displacements.
 
 use crate::engine::Engine;
-use crate::walls::WALLS;
 
 /// A symmetric 2D stress tensor, Pa, compression positive.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
@@ -62,7 +61,7 @@ fn for_each_wall_contact(e: &Engine, mut f: impl FnMut(usize, f64, (f64, f64), (
             }
             let f_n = cfg.k_wall * delta;
             let f_t = if cfg.mu_wall > 0.0 {
-                -cfg.law.kt * e.wall_xi.get(i * WALLS + w).copied().unwrap_or(0.0)
+                -cfg.law.kt * e.wall_spring(i, w)
             } else {
                 0.0
             };
