@@ -58,26 +58,36 @@ fn peak_resident_bytes() -> Option<u64> {
     Some(kb * 1024)
 }
 
-/// Wall time of the whole default `rockdem ucs` (this executable, a fresh process,
-/// output into a scratch directory that is removed afterwards), s.
-fn time_default_ucs() -> Result<f64, Failure> {
+/// Wall times of the whole default `rockdem ucs` (this executable, a fresh
+/// process each, output into a scratch directory that is removed afterwards), s:
+/// first with an empty packing cache (the deposit is made and kept), then again
+/// with the packing kept by the first.
+fn time_default_ucs() -> Result<(f64, f64), Failure> {
     let exe = std::env::current_exe()
         .map_err(|e| failed(format!("cannot find this program's executable: {e}")))?;
     let dir = std::env::temp_dir().join(format!("rockdem-bench-ucs-{}", std::process::id()));
-    let started = Instant::now();
-    let status = std::process::Command::new(exe)
-        .args(["ucs", "--out"])
-        .arg(&dir)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .status();
-    let wall = started.elapsed().as_secs_f64();
+    let out = dir.join("out");
+    let cache = dir.join("packings");
+    let once = || {
+        let started = Instant::now();
+        let status = std::process::Command::new(&exe)
+            .args(["ucs", "--out"])
+            .arg(&out)
+            .arg("--packing-cache")
+            .arg(&cache)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .status();
+        let wall = started.elapsed().as_secs_f64();
+        match status {
+            Ok(s) if s.success() => Ok(wall),
+            Ok(s) => Err(failed(format!("the default `rockdem ucs` failed ({s})"))),
+            Err(e) => Err(failed(format!("cannot start `rockdem ucs`: {e}"))),
+        }
+    };
+    let r = once().and_then(|cold| Ok((cold, once()?)));
     let _ = std::fs::remove_dir_all(&dir);
-    match status {
-        Ok(s) if s.success() => Ok(wall),
-        Ok(s) => Err(failed(format!("the default `rockdem ucs` failed ({s})"))),
-        Err(e) => Err(failed(format!("cannot start `rockdem ucs`: {e}"))),
-    }
+    r
 }
 
 /// What `rockdem bench` measures.
@@ -86,7 +96,8 @@ pub struct BenchArgs {
     pub threads: Option<usize>,
     pub large: usize,
     pub steps: u64,
-    /// Also time the whole default `rockdem ucs` (about a minute).
+    /// Also time the whole default `rockdem ucs`, without and with its packing
+    /// kept (about a minute).
     pub ucs: bool,
 }
 
@@ -146,7 +157,8 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         "speedup_large": ns_large_1 / ns_large_all,
         "threads": all,
         "steps": steps,
-        "ucs_default_wall_s": ucs_wall,
+        "ucs_default_wall_s": ucs_wall.map(|w| w.0),
+        "ucs_default_cached_packing_wall_s": ucs_wall.map(|w| w.1),
         "version": rockdem::VERSION,
     });
     out[format!("ns_per_particle_step_{tag}_1t")] = ns_large_1.into();
@@ -167,8 +179,9 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         if let Some(b) = bytes_per_particle {
             println!("  peak resident memory                      {b:8.1} bytes / particle");
         }
-        if let Some(w) = ucs_wall {
-            println!("  default `rockdem ucs`, whole              {w:8.1} s");
+        if let Some((cold, warm)) = ucs_wall {
+            println!("  default `rockdem ucs`, whole              {cold:8.1} s");
+            println!("  the same, its packing kept from the first {warm:8.1} s");
         }
     }
     Ok(())

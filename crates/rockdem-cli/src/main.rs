@@ -6,6 +6,7 @@ mod calibrate;
 mod capture;
 mod interrupt;
 mod output;
+mod packings;
 mod pictures;
 mod progress;
 mod render;
@@ -80,6 +81,11 @@ enum Command {
         out: PathBuf,
         #[command(flatten)]
         pictures: PictureArgs,
+        /// Where settled packings are kept and reused (`off`: deposit every time);
+        /// default $ROCKDEM_PACKING_CACHE, else ~/.cache/rockdem/packings. A kept
+        /// packing gives the same results, bit for bit, in a quarter of the time
+        #[arg(long, value_name = "DIR|off")]
+        packing_cache: Option<String>,
     },
     /// Draw a state stored by `rockdem ucs` (DIR/snapshots.bin) coloured by a field
     Render {
@@ -234,7 +240,12 @@ pub fn init_threads(threads: Option<usize>) -> Result<usize, Failure> {
     Ok(n)
 }
 
-fn run_ucs(run: &RunArgs, out: &Path, pics: &PictureArgs) -> Result<(), Failure> {
+fn run_ucs(
+    run: &RunArgs,
+    out: &Path,
+    pics: &PictureArgs,
+    packing_cache: Option<&str>,
+) -> Result<(), Failure> {
     let params = resolve_params(run)?;
     let threads = init_threads(run.threads)?;
     interrupt::install();
@@ -259,7 +270,19 @@ fn run_ucs(run: &RunArgs, out: &Path, pics: &PictureArgs) -> Result<(), Failure>
         settings,
         &staging,
     )?);
-    let result = rockdem::ucs::run(&params, &mut obs);
+    let cache = match packing_cache {
+        Some("off") => None,
+        Some(dir) => Some(PathBuf::from(dir)),
+        None => packings::user_cache(),
+    };
+    let mut source = None;
+    let result = packings::through_cache(cache.as_deref(), &params, &mut obs).and_then(
+        |(discs, steps, from)| {
+            source = Some(from);
+            let sample = rockdem::sample::prepare(&params, discs, steps, &mut obs)?;
+            rockdem::ucs::run_ucs(&params, sample, &mut obs)
+        },
+    );
     obs.0.finish_bars();
     // A frame that could not be written stops the run: say so rather than "cancelled".
     let captured = obs.0.finish();
@@ -276,7 +299,9 @@ fn run_ucs(run: &RunArgs, out: &Path, pics: &PictureArgs) -> Result<(), Failure>
     };
     let captured = captured?;
     let wall = started.elapsed().as_secs_f64();
-    let summary = output::summary(&params, &result, wall, threads);
+    let mut summary = output::summary(&params, &result, wall, threads);
+    let source = source.expect("a run has a packing");
+    summary["packing_source"] = serde_json::Value::from(source.describe());
     // An interruption after the run still drops the unpublished results: what is
     // in `out` is always a complete run, and rerunning the command is the way on.
     interrupt::check("after the run, before its results were written", &kept)?;
@@ -297,7 +322,12 @@ fn run_ucs(run: &RunArgs, out: &Path, pics: &PictureArgs) -> Result<(), Failure>
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.command {
-        Command::Ucs { run, out, pictures } => run_ucs(&run, &out, &pictures),
+        Command::Ucs {
+            run,
+            out,
+            pictures,
+            packing_cache,
+        } => run_ucs(&run, &out, &pictures, packing_cache.as_deref()),
         Command::Render {
             dir,
             at_strain,

@@ -536,6 +536,12 @@ pub fn print_summary(s: &Value, out: &Path) {
         s["sample_width_m"].as_f64().unwrap_or(f64::NAN),
         s["sample_height_m"].as_f64().unwrap_or(f64::NAN)
     );
+    if let Some(src) = s["packing_source"].as_str() {
+        println!(
+            "  packing     {src} ({} deposition steps)",
+            s["deposition_steps"]
+        );
+    }
     println!("                          paper stress   platen stress");
     println!(
         "  E (20-60 %)             {:>12}   {:>13}",

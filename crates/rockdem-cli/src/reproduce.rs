@@ -21,8 +21,16 @@ use std::collections::BTreeSet;
 use std::fs;
 use std::path::{Path, PathBuf};
 
-/// Summary fields that describe how the run went, not what it found.
-const NOT_RESULTS: &[&str] = &["wall_seconds", "threads", "version"];
+/// Summary fields that describe how the run went, not what it found. `branch`:
+/// a study run continued from a sibling's state; `packing_source`: a `ucs` run's
+/// packing came from a cache. The rerun starts from scratch and must find the same.
+const NOT_RESULTS: &[&str] = &[
+    "wall_seconds",
+    "threads",
+    "version",
+    "branch",
+    "packing_source",
+];
 
 /// What kind of record DIR is.
 enum Kind {

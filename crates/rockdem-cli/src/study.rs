@@ -71,7 +71,7 @@ pub fn spec_toml(spec: &StudySpec) -> String {
 }
 
 /// A parser's message on one line (the error line of the CLI is one line).
-fn one_line(msg: &str) -> String {
+pub(crate) fn one_line(msg: &str) -> String {
     msg.lines()
         .map(str::trim)
         .filter(|l| !l.is_empty())
@@ -158,81 +158,23 @@ pub fn open_dir(dir: &Path, spec: &StudySpec) -> Result<(), Failure> {
     }
 }
 
-#[derive(serde::Serialize, serde::Deserialize)]
-struct PackingFile {
-    version: String,
-    fingerprint: String,
-    /// The configuration the packing was made from.
-    params: Params,
-    deposition_steps: u64,
-    /// How many discs follow: a file cut between two of them is still valid TOML.
-    disc_count: usize,
-    discs: Vec<Disc>,
-}
-
-/// The packing of `p`, from the cache or made now (and cached). A cached packing
-/// whose recorded configuration does not match is an error, never silently used.
+/// The packing of `p`, from the study's `packings/` or made now (and kept there).
+/// A kept packing whose recorded configuration does not match is an error, never
+/// silently used.
 pub fn packing(dir: &Path, p: &Params) -> Result<(Vec<Disc>, u64), Failure> {
     if let Some(cached) = cached_packing(dir, p)? {
         return Ok(cached);
     }
     let pp = packing_params(p);
-    let fp = fingerprint(&pp);
-    let path = dir.join("packings").join(format!("{fp}.toml"));
     let (discs, steps) = rockdem::sample::packing_discs(&pp, &mut crate::interrupt::Stop)?;
-    let f = PackingFile {
-        version: rockdem::VERSION.into(),
-        fingerprint: fp,
-        params: pp,
-        deposition_steps: steps,
-        disc_count: discs.len(),
-        discs,
-    };
-    write_atomic(
-        &path,
-        toml::to_string(&f).expect("packing serializes").as_bytes(),
-    )?;
-    Ok((f.discs, f.deposition_steps))
+    crate::packings::store(&dir.join("packings"), &pp, &discs, steps)?;
+    Ok((discs, steps))
 }
 
-/// The cached packing of `p` in the study `dir`, if there is one (only reads). A
+/// The kept packing of `p` in the study `dir`, if there is one (only reads). A
 /// corrupt one, or one made from another configuration, is an error.
 pub fn cached_packing(dir: &Path, p: &Params) -> Result<Option<(Vec<Disc>, u64)>, Failure> {
-    let pp = packing_params(p);
-    let fp = fingerprint(&pp);
-    let path = dir.join("packings").join(format!("{fp}.toml"));
-    let text = match fs::read_to_string(&path) {
-        Ok(text) => text,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => {
-            return Err(Failure::bad_input(format!(
-                "cached packing {} cannot be read ({e}); delete it to make it anew",
-                path.display()
-            )))
-        }
-    };
-    let f: PackingFile = toml::from_str(&text).map_err(|e| {
-        Failure::bad_input(format!(
-            "cached packing {} is corrupt ({}); delete it to make it anew",
-            path.display(),
-            one_line(e.message())
-        ))
-    })?;
-    if f.discs.len() != f.disc_count {
-        return Err(Failure::bad_input(format!(
-            "cached packing {} is corrupt (it holds {} of its {} discs); delete it to make it anew",
-            path.display(),
-            f.discs.len(),
-            f.disc_count
-        )));
-    }
-    if f.params != pp || f.fingerprint != fp {
-        return Err(Failure::bad_input(format!(
-            "cached packing {} was made from another configuration; delete it to make it anew",
-            path.display()
-        )));
-    }
-    Ok(Some((f.discs, f.deposition_steps)))
+    crate::packings::load(&dir.join("packings"), p)
 }
 
 fn run_dir(dir: &Path, case: &Case) -> PathBuf {
@@ -316,8 +258,30 @@ pub struct Visuals {
 /// Runs one case (making its packing if needed) and stores it atomically. Cases
 /// named in `visuals` also get the VTK frames and pictures of `rockdem ucs`.
 pub fn run_case(dir: &Path, case: &Case, visuals: &Visuals) -> Result<(), Failure> {
+    run_in_group(dir, case, visuals, None, false).map(|_| ())
+}
+
+/// The state a case left that its siblings continue from: its test at the last
+/// point before the friction coefficient mattered (see
+/// [`rockdem::ucs::UcsTest::with_friction`]).
+pub struct Branch {
+    test: rockdem::ucs::UcsTest,
+    /// The case that computed it.
+    from: String,
+}
+
+/// Runs one case, from `branch` when it is a sibling that the branch serves (the
+/// same parameters but `contact.mu`), else from its packing. With `keep`, returns
+/// the case's own branch for the siblings that follow.
+fn run_in_group(
+    dir: &Path,
+    case: &Case,
+    visuals: &Visuals,
+    branch: Option<&Branch>,
+    keep: bool,
+) -> Result<Option<Branch>, Failure> {
     if is_done(dir, case) {
-        return Ok(());
+        return Ok(None);
     }
     if crate::interrupt::requested() {
         return Err(crate::Failure {
@@ -326,10 +290,21 @@ pub fn run_case(dir: &Path, case: &Case, visuals: &Visuals) -> Result<(), Failur
         });
     }
     let started = std::time::Instant::now();
-    let (discs, dep_steps) = packing(dir, &case.params)?;
+    let visual = visuals.cases.contains(&case.id);
+    // a visual case records every frame from the start: it never starts from a branch
+    let fork = branch
+        .filter(|_| !visual)
+        .and_then(|b| Some((b.test.with_friction(&case.params)?, b.from.clone())));
+    let packed = match fork {
+        Some(_) => None,
+        None => Some(packing(dir, &case.params)?),
+    };
     remove_stale_staging(dir, case);
     let staging = Staging::new(&run_dir(dir, case))?;
-    let (result, captured) = if visuals.cases.contains(&case.id) {
+    let mut shared = None;
+    let mut kept = None;
+    let (result, captured) = if visual {
+        let (discs, dep_steps) = packed.expect("a visual case starts from its packing");
         let settings = crate::capture::Settings {
             snapshot_every: 20,
             vtk_every: Some(visuals.vtk_every.max(1)),
@@ -349,13 +324,39 @@ pub fn run_case(dir: &Path, case: &Case, visuals: &Visuals) -> Result<(), Failur
         (result, Some(captured?))
     } else {
         let stop = &mut crate::interrupt::Stop;
-        let sample = rockdem::sample::prepare(&case.params, discs, dep_steps, stop)?;
-        (rockdem::ucs::run_ucs(&case.params, sample, stop)?, None)
+        let mut test = match (fork, packed) {
+            (Some((test, from)), _) => {
+                shared = Some(serde_json::json!({
+                    "from": from,
+                    "release_steps": test.prep().release_steps,
+                    "loading_steps": test.steps(),
+                }));
+                test
+            }
+            (None, Some((discs, dep_steps))) => {
+                let sample = rockdem::sample::prepare(&case.params, discs, dep_steps, stop)?;
+                rockdem::ucs::UcsTest::new(&case.params, sample)
+            }
+            (None, None) => unreachable!("a case starts from a branch or a packing"),
+        };
+        if keep {
+            let (_, b) = test.run_keeping_branch(stop)?;
+            kept = b.map(|test| Branch {
+                test,
+                from: case.id.clone(),
+            });
+        } else {
+            test.run(stop)?;
+        }
+        (test.finish(), None)
     };
     let mut summary = output::summary(&case.params, &result, started.elapsed().as_secs_f64(), 1);
     summary["case"] = Value::String(case.id.clone());
     summary["realization"] = Value::from(case.realization);
     summary["combination"] = Value::from(case.combination);
+    if let Some(b) = shared {
+        summary["branch"] = b;
+    }
     staging.write(
         "summary.json",
         serde_json::to_string_pretty(&summary)
@@ -366,7 +367,28 @@ pub fn run_case(dir: &Path, case: &Case, visuals: &Visuals) -> Result<(), Failur
     if let Some(captured) = captured {
         crate::pictures::write_all(&staging, &case.params, &result, captured, false)?;
     }
-    staging.commit()
+    staging.commit()?;
+    Ok(kept)
+}
+
+/// The cases that can share a branch: the same parameters but `contact.mu`, in
+/// the order given (the first of a group runs from its packing, the others
+/// continue from its branch).
+fn friction_groups<'a>(cases: &[&'a Case]) -> Vec<Vec<&'a Case>> {
+    let key = |c: &Case| {
+        let mut p = c.params.clone();
+        p.contact.mu = 0.0;
+        fingerprint(&p)
+    };
+    let mut groups: Vec<(String, Vec<&Case>)> = Vec::new();
+    for c in cases {
+        let k = key(c);
+        match groups.iter_mut().find(|(g, _)| *g == k) {
+            Some((_, g)) => g.push(c),
+            None => groups.push((k, vec![c])),
+        }
+    }
+    groups.into_iter().map(|(_, g)| g).collect()
 }
 
 /// Runs every unfinished case on `jobs` threads; one progress bar.
@@ -420,25 +442,41 @@ pub fn run_cases(
             first.push(c);
         }
     }
+    let groups = friction_groups(&todo);
     let result: Result<(), Failure> = pool.install(|| {
         first
             .par_iter()
             .try_for_each(|c| packing(dir, &c.params).map(|_| ()))?;
-        todo.par_iter().try_for_each(|c| {
-            running.fetch_add(1, Ordering::SeqCst);
-            bar.set_message(format!("{} running", running.load(Ordering::SeqCst)));
-            let r = run_case(dir, c, visuals).map_err(|f| Failure {
-                code: f.code,
-                message: format!("case {}: {}", c.id, f.message),
-            });
-            let r = if record_failures {
-                keep_going(dir, c, r)
-            } else {
-                r
-            };
-            running.fetch_sub(1, Ordering::SeqCst);
-            bar.inc(1);
-            r
+        // Siblings that differ in mu only run one after another on one thread:
+        // each continues from the branch of the group's first run.
+        groups.par_iter().try_for_each(|group| {
+            let mut branch: Option<Branch> = None;
+            for (k, c) in group.iter().enumerate() {
+                running.fetch_add(1, Ordering::SeqCst);
+                bar.set_message(format!("{} running", running.load(Ordering::SeqCst)));
+                let keep = branch.is_none() && k + 1 < group.len();
+                let r = match run_in_group(dir, c, visuals, branch.as_ref(), keep) {
+                    Ok(b) => {
+                        if b.is_some() {
+                            branch = b;
+                        }
+                        Ok(())
+                    }
+                    Err(f) => Err(Failure {
+                        code: f.code,
+                        message: format!("case {}: {}", c.id, f.message),
+                    }),
+                };
+                let r = if record_failures {
+                    keep_going(dir, c, r)
+                } else {
+                    r
+                };
+                running.fetch_sub(1, Ordering::SeqCst);
+                bar.inc(1);
+                r?;
+            }
+            Ok(())
         })
     });
     bar.finish();

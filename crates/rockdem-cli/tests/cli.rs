@@ -17,7 +17,10 @@ use tempfile::TempDir;
 /// The `rockdem` executable, run in `cwd` so that nothing can land in the workspace.
 fn rockdem(cwd: &Path) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_rockdem"));
-    c.current_dir(cwd).env("RUST_BACKTRACE", "0");
+    // the user packing cache of `rockdem ucs` stays out of the tests
+    c.current_dir(cwd)
+        .env("RUST_BACKTRACE", "0")
+        .env("ROCKDEM_PACKING_CACHE", "off");
     c
 }
 
@@ -811,4 +814,137 @@ fn rerun_replaces_an_existing_output_directory() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     assert_eq!(entries, vec!["run".to_string()], "left over: {entries:?}");
+}
+
+// ---------------------------------------------------------------------------
+// the packing cache of `rockdem ucs`
+
+#[test]
+fn a_kept_packing_gives_the_same_results_and_a_damaged_one_is_made_anew() {
+    let tmp = tempdir();
+    let cache = tmp.path().join("cache");
+    let ucs = |name: &str, cache: &str, extra: &[&str]| -> (PathBuf, Output) {
+        let out_dir = tmp.path().join(name);
+        let mut args = vec!["ucs", "--packing-cache", cache, "--out", path_str(&out_dir)];
+        for s in [
+            "sample.particles=300",
+            "sample.width=300.0",
+            "sample.height=600.0",
+            "loading.platen_velocity=1.0",
+        ]
+        .iter()
+        .chain(extra)
+        {
+            args.extend(["--set", s]);
+        }
+        let out = run(tmp.path(), &args);
+        assert_eq!(out.status.code(), Some(0), "{}", describe(&args, &out));
+        let out_dir = out_dir.to_path_buf();
+        (out_dir, out)
+    };
+    let source = |dir: &Path| -> String {
+        let s: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+        s["packing_source"].as_str().unwrap().to_string()
+    };
+    let same = |a: &Path, b: &Path| {
+        for f in ["curve.csv", "breaks.csv", "particles_final.csv"] {
+            assert!(
+                csv_lines(&a.join(f)) == csv_lines(&b.join(f)),
+                "{f} differs between {} and {}",
+                a.display(),
+                b.display()
+            );
+        }
+    };
+    let kept = || -> Vec<PathBuf> {
+        fs::read_dir(&cache)
+            .map(|d| d.map(|e| e.unwrap().path()).collect())
+            .unwrap_or_default()
+    };
+
+    // without a cache: the reference, nothing kept anywhere
+    let (reference, _) = ucs("reference", "off", &[]);
+    assert_eq!(source(&reference), "deposited (not cached)");
+    assert!(!cache.exists());
+    // an empty cache: deposited and kept, one file
+    let (first, out) = ucs("first", path_str(&cache), &[]);
+    assert!(
+        source(&first).starts_with("deposited, kept in"),
+        "{}",
+        source(&first)
+    );
+    assert!(text(&out.stdout).contains("packing     deposited, kept in"));
+    assert_eq!(kept().len(), 1);
+    same(&reference, &first);
+    // again: from the cache, the same results bit for bit
+    let (again, _) = ucs("again", path_str(&cache), &[]);
+    assert!(
+        source(&again).starts_with("from the cache"),
+        "{}",
+        source(&again)
+    );
+    same(&reference, &again);
+    // other bond parameters share the packing: no second file
+    let (other, _) = ucs("other", path_str(&cache), &["contact.kt_ratio=0.3"]);
+    assert!(source(&other).starts_with("from the cache"));
+    assert_eq!(kept().len(), 1);
+    // another seed is another packing
+    let (_, _) = ucs("seed2", path_str(&cache), &["sample.seed=2"]);
+    assert_eq!(kept().len(), 2);
+
+    // a damaged file is a warning and is made anew, with the same results
+    let file = kept()
+        .into_iter()
+        .find(|f| fs::read_to_string(f).unwrap().contains("seed = 1"))
+        .expect("the seed-1 packing");
+    fs::write(&file, b"discs = [ { x = 1.0").unwrap();
+    let (remade, out) = ucs("remade", path_str(&cache), &[]);
+    assert!(
+        text(&out.stderr).contains("warning") && text(&out.stderr).contains("corrupt"),
+        "{}",
+        text(&out.stderr)
+    );
+    assert!(source(&remade).starts_with("deposited, kept in"));
+    same(&reference, &remade);
+    let (_, _) = ucs("healed", path_str(&cache), &[]);
+    assert!(source(&tmp.path().join("healed")).starts_with("from the cache"));
+
+    // a cache that cannot be written is a warning, not a failure
+    let blocked = write_file(tmp.path(), "not-a-dir", b"a file");
+    let (unkept, out) = ucs("unkept", path_str(&blocked), &[]);
+    assert!(
+        text(&out.stderr).contains("not cached"),
+        "{}",
+        text(&out.stderr)
+    );
+    assert_eq!(source(&unkept), "deposited (not cached)");
+    same(&reference, &unkept);
+
+    // ROCKDEM_PACKING_CACHE is the default
+    let out_dir = tmp.path().join("by-env");
+    let args = [
+        "ucs",
+        "--set",
+        "sample.particles=300",
+        "--set",
+        "sample.width=300.0",
+        "--set",
+        "sample.height=600.0",
+        "--set",
+        "loading.platen_velocity=1.0",
+        "--out",
+        path_str(&out_dir),
+    ];
+    let out = rockdem(tmp.path())
+        .env("ROCKDEM_PACKING_CACHE", &cache)
+        .args(args)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0), "{}", describe(&args, &out));
+    assert!(
+        source(&out_dir).starts_with("from the cache"),
+        "{}",
+        source(&out_dir)
+    );
 }

@@ -30,6 +30,7 @@ fn run(cwd: &Path, args: &[String]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_rockdem"))
         .current_dir(cwd)
         .env("RUST_BACKTRACE", "0")
+        .env("ROCKDEM_PACKING_CACHE", "off")
         .args(args)
         .output()
         .expect("the rockdem executable starts")

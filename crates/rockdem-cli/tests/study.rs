@@ -68,6 +68,27 @@ fn smoke_study_survives_a_kill_and_matches_an_uninterrupted_one() {
     assert!(whole.join("runs/c003-r1/vtk/particles.pvd").is_file());
     assert!(whole.join("runs/c003-r1/sample_end.png").is_file());
     assert!(!whole.join("runs/c000-r0/vtk").exists());
+    // a run that differs from the one before it in mu only continued that one's
+    // state from before friction first mattered; rerun from scratch, it is the same
+    let summary = |case: &str| -> serde_json::Value {
+        let path = whole.join("runs").join(case).join("summary.json");
+        serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap()
+    };
+    let branch = &summary("c001-r0")["branch"];
+    assert_eq!(branch["from"], "c000-r0", "{branch}");
+    assert!(branch["loading_steps"].as_u64().unwrap() > 0, "{branch}");
+    assert!(summary("c000-r0").get("branch").is_none());
+    assert!(
+        summary("c003-r1").get("branch").is_none(),
+        "a case with pictures runs from the start"
+    );
+    let out = rockdem(&["reproduce", whole.join("runs/c001-r0").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stdout).contains("bit-identical"),
+        "{}",
+        text(&out.stdout)
+    );
     let out = rockdem(&[
         "study",
         "--preset",

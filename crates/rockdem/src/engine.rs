@@ -113,11 +113,14 @@ struct ContactSums {
     /// Sum of |f| over pairs that carry a force, and their number.
     force_sum: f64,
     loaded: u32,
+    /// Some unbonded pair overlapped: its force depended on the friction coefficient.
+    touched: bool,
 }
 
 impl ContactSums {
     /// Adds the sums of the next chunk.
     fn add(&mut self, s: &ContactSums) {
+        self.touched |= s.touched;
         self.breaks += s.breaks;
         self.max_overlap_ratio = self.max_overlap_ratio.max(s.max_overlap_ratio);
         self.force_sum += s.force_sum;
@@ -178,6 +181,12 @@ pub struct Engine {
     /// or force ratio, an overlap above [`MAX_OVERLAP_RATIO`] of a radius, or a
     /// kinetic energy growing geometrically (see [`crate::runaway`]).
     pub fault: Option<Fault>,
+    /// The first step at which an unbonded pair overlapped (`None`: not yet). Only
+    /// such a pair's force depends on the friction coefficient `law.mu` (a bond's
+    /// does not), so up to this step the state is the same for every `mu`: a
+    /// study that varies `mu` continues its siblings from one state
+    /// ([`crate::ucs::UcsTest::with_friction`]).
+    pub friction_step: Option<u64>,
     /// Smallest mean contact force the force ratio divides by: the force of an
     /// overlap of 1e-9 of the smallest radius. Keeps the ratio meaningful for an
     /// unloaded sample (no gravity, no load), where all forces are round-off.
@@ -240,6 +249,7 @@ impl Engine {
             breaks: Vec::new(),
             stats: StepStats::default(),
             fault: None,
+            friction_step: None,
             needs_rebuild: true,
             contact_sums: Vec::new(),
             particle_sums: Vec::new(),
@@ -343,6 +353,9 @@ impl Engine {
         };
         if csum.breaks > 0 {
             self.log_breaks();
+        }
+        if csum.touched && self.friction_step.is_none() {
+            self.friction_step = Some(self.step);
         }
         let psum = if measure {
             self.particle_pass::<true>()
@@ -868,6 +881,8 @@ fn contact_chunk<const MEASURE: bool>(
             let (nx, ny, delta) = (g.nx[t], g.ny[t], g.delta[t]);
             let (tx, ty) = (-ny, nx);
             let (f, br) = pair_force(law, &mut bonded[k], &mut xi[k], delta, g.vt[t], dt);
+            // unbonded and overlapping: the force went through the friction law
+            s.touched |= !bonded[k] & (delta > 0.0);
             if let Some(mode) = br {
                 broke[k] = match mode {
                     BreakMode::Tensile => 1,

@@ -157,65 +157,160 @@ fn properties(
     }
 }
 
-/// Runs the compression test on a prepared sample.
-pub fn run_ucs(
-    p: &Params,
-    mut sample: Sample,
-    obs: &mut dyn Observer,
-) -> Result<UcsResult, RunError> {
-    let e = &mut sample.engine;
-    let prep = sample.report.clone();
-    let y_max = prep.y_max_m;
-    let width = prep.width_m;
-    let t = p.sample.thickness;
-    let lp = &p.loading;
-    let x0 = e.particles.x.clone();
-    let y0 = e.particles.y.clone();
-    let mid: Vec<u32> = (0..e.particles.len())
-        .filter(|&i| y0[i] >= y_max / 3.0 && y0[i] <= 2.0 * y_max / 3.0)
-        .map(|i| i as u32)
-        .collect();
-    let rule = StopRule {
-        drop_fraction: lp.stop_drop_fraction,
-        min_strain_past_peak: lp.stop_min_strain_past_peak,
-        max_strain: lp.max_strain,
-        smoothing_points: lp.smoothing_points,
-    };
-    let mut monitor = StopMonitor::new(rule);
-    let start_step = e.step;
-    let bonds0 = prep.bonds_initial;
-    let (mut tensile, mut shear) = (0usize, 0usize);
-    let mut breaks = Vec::new();
-    let mut curve = Vec::new();
-    let servo = lp.servo_imbalance > 0.0 || lp.servo_force_ratio > 0.0;
-    let v_min = if servo {
-        lp.platen_velocity / lp.servo_range
-    } else {
-        lp.platen_velocity
-    };
-    // the servo starts slowly and speeds up while the sample keeps up
-    let mut velocity = v_min;
-    // the sample's weight, carried by the bottom platen on top of the top's load
-    let weight = e.particles.mass.iter().sum::<f64>() * e.config.g;
-    e.wall_mut(WallId::Top).normal_velocity = velocity;
-    let max_steps =
-        (lp.max_strain * y_max / v_min / e.config.dt).ceil() as u64 + lp.record_interval;
-    // record the initial state, then every record_interval steps
-    let stop_reason = loop {
-        let steps = e.step - start_step;
+/// A compression test in progress: the sample, the platen and everything
+/// recorded so far. [`UcsTest::advance`] takes it one record interval further,
+/// [`UcsTest::finish`] analyses the curve. Cloning it forks the test.
+#[derive(Debug, Clone)]
+pub struct UcsTest {
+    params: Params,
+    engine: crate::engine::Engine,
+    prep: PrepReport,
+    /// Positions at the start, and the discs of the middle third (strain gauge).
+    x0: Vec<f64>,
+    y0: Vec<f64>,
+    mid: Vec<u32>,
+    monitor: StopMonitor,
+    start_step: u64,
+    tensile: usize,
+    shear: usize,
+    breaks: Vec<BreakRecord>,
+    curve: Vec<CurvePoint>,
+    servo: bool,
+    velocity: f64,
+    /// The sample's weight, carried by the bottom platen on top of the top's load.
+    weight: f64,
+    max_steps: u64,
+    stop: Option<StopReason>,
+}
+
+impl UcsTest {
+    /// The test on a prepared sample, at its first point (nothing recorded yet).
+    pub fn new(p: &Params, sample: Sample) -> UcsTest {
+        let Sample {
+            engine: mut e,
+            report: prep,
+        } = sample;
+        let y_max = prep.y_max_m;
+        let lp = &p.loading;
+        let x0 = e.particles.x.clone();
+        let y0 = e.particles.y.clone();
+        let mid: Vec<u32> = (0..e.particles.len())
+            .filter(|&i| y0[i] >= y_max / 3.0 && y0[i] <= 2.0 * y_max / 3.0)
+            .map(|i| i as u32)
+            .collect();
+        let monitor = StopMonitor::new(StopRule {
+            drop_fraction: lp.stop_drop_fraction,
+            min_strain_past_peak: lp.stop_min_strain_past_peak,
+            max_strain: lp.max_strain,
+            smoothing_points: lp.smoothing_points,
+        });
+        let servo = lp.servo_imbalance > 0.0 || lp.servo_force_ratio > 0.0;
+        let v_min = if servo {
+            lp.platen_velocity / lp.servo_range
+        } else {
+            lp.platen_velocity
+        };
+        // the servo starts slowly and speeds up while the sample keeps up
+        let velocity = v_min;
+        let weight = e.particles.mass.iter().sum::<f64>() * e.config.g;
+        e.wall_mut(WallId::Top).normal_velocity = velocity;
+        let max_steps =
+            (lp.max_strain * y_max / v_min / e.config.dt).ceil() as u64 + lp.record_interval;
+        UcsTest {
+            params: p.clone(),
+            start_step: e.step,
+            engine: e,
+            x0,
+            y0,
+            mid,
+            monitor,
+            tensile: 0,
+            shear: 0,
+            breaks: Vec::new(),
+            curve: Vec::new(),
+            servo,
+            velocity,
+            weight,
+            max_steps,
+            stop: None,
+            prep,
+        }
+    }
+
+    /// Loading steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.engine.step - self.start_step
+    }
+
+    /// How the sample was prepared.
+    pub fn prep(&self) -> &PrepReport {
+        &self.prep
+    }
+
+    /// The sample as it is now.
+    pub fn engine(&self) -> &crate::engine::Engine {
+        &self.engine
+    }
+
+    /// Why the test stopped (`None`: still running).
+    pub fn stopped(&self) -> Option<StopReason> {
+        self.stop
+    }
+
+    /// True while the test has not depended on the friction coefficient
+    /// `contact.mu`: no unbonded pair has overlapped, in the release or since
+    /// (see [`crate::engine::Engine::friction_step`]).
+    pub fn friction_free(&self) -> bool {
+        self.engine.friction_step.is_none()
+    }
+
+    /// This test as it would be with `p` instead of its parameters, where `p` may
+    /// differ from them in `contact.mu` only: `None` if it differs in anything
+    /// else, or if the test has already depended on the friction coefficient.
+    /// Otherwise the state so far is exactly the state the test with `p` has at
+    /// this point, bit for bit, so continuing the fork gives exactly its result:
+    /// a study over `mu` runs the shared release and elastic loading once.
+    pub fn with_friction(&self, p: &Params) -> Option<UcsTest> {
+        let mut same = p.clone();
+        same.contact.mu = self.params.contact.mu;
+        if same != self.params || !self.friction_free() {
+            return None;
+        }
+        let mut fork = self.clone();
+        fork.params.contact.mu = p.contact.mu;
+        fork.engine.config.law.mu = p.contact.mu;
+        Some(fork)
+    }
+
+    /// Records the point of the current state and, unless the test stops there,
+    /// runs the next record interval. Returns why the test stopped, once it has.
+    pub fn advance(&mut self, obs: &mut dyn Observer) -> Result<Option<StopReason>, RunError> {
+        if self.stop.is_some() {
+            return Ok(self.stop);
+        }
+        let lp = &self.params.loading;
+        let e = &mut self.engine;
+        let y_max = self.prep.y_max_m;
+        let steps = e.step - self.start_step;
         let disp = y_max - e.wall(WallId::Top).position();
         let strain = disp / y_max;
         for b in e.take_breaks() {
             match b.mode {
-                BreakMode::Tensile => tensile += 1,
-                BreakMode::Shear => shear += 1,
+                BreakMode::Tensile => self.tensile += 1,
+                BreakMode::Shear => self.shear += 1,
             }
-            breaks.push(BreakRecord { event: b, strain });
+            self.breaks.push(BreakRecord { event: b, strain });
         }
         let s = average_stress(e);
         let (x_lo, x_hi) = e.particles.x_extent();
-        let (exx, eyy) =
-            affine_strain(&x0, &y0, &e.particles.x, &e.particles.y, &mid).unwrap_or((0.0, 0.0));
+        let (exx, eyy) = affine_strain(
+            &self.x0,
+            &self.y0,
+            &e.particles.x,
+            &e.particles.y,
+            &self.mid,
+        )
+        .unwrap_or((0.0, 0.0));
         let top = e.wall(WallId::Top).fy;
         let point = CurvePoint {
             step: steps,
@@ -225,25 +320,25 @@ pub fn run_ucs(
             stress_yy_pa: s.yy,
             stress_xx_pa: s.xx,
             stress_xy_pa: s.xy,
-            platen_stress_pa: top / (width * t),
+            platen_stress_pa: top / (self.prep.width_m * self.params.sample.thickness),
             top_force_n: top,
             bottom_force_n: -e.wall(WallId::Bottom).fy,
-            bonds_intact: bonds0 - tensile - shear,
-            bonds_broken_tensile: tensile,
-            bonds_broken_shear: shear,
+            bonds_intact: self.prep.bonds_initial - self.tensile - self.shear,
+            bonds_broken_tensile: self.tensile,
+            bonds_broken_shear: self.shear,
             kinetic_energy_j: e.stats.kinetic_energy,
             x_min_m: x_lo,
             x_max_m: x_hi,
             axial_strain_mid: -eyy,
             lateral_strain_mid: exx,
-            platen_velocity_m_s: velocity,
+            platen_velocity_m_s: self.velocity,
             force_ratio: e.stats.force_ratio,
         };
-        curve.push(point);
+        self.curve.push(point);
         let pr = Progress {
             stage: Stage::Load,
             step: steps,
-            max_steps,
+            max_steps: self.max_steps,
             force_ratio: e.stats.force_ratio,
             strain,
             stress_pa: s.yy,
@@ -255,45 +350,94 @@ pub fn run_ucs(
                 step: steps,
             });
         }
-        let stop = monitor.push(strain, s.yy);
+        let stop = self.monitor.push(strain, s.yy);
         obs.record(e, &point, stop.is_some());
-        if let Some(reason) = stop {
-            break reason;
+        if stop.is_some() {
+            self.stop = stop;
+            return Ok(stop);
         }
-        if servo {
-            velocity = servo_velocity(
+        if self.servo {
+            self.velocity = servo_velocity(
                 lp,
-                velocity,
+                self.velocity,
                 point.top_force_n,
-                point.bottom_force_n - weight,
-                weight,
+                point.bottom_force_n - self.weight,
+                self.weight,
                 point.force_ratio,
             );
-            e.wall_mut(WallId::Top).normal_velocity = velocity;
+            e.wall_mut(WallId::Top).normal_velocity = self.velocity;
         }
         e.run(lp.record_interval);
-        check_health(e, Stage::Load, e.step - start_step)?;
-    };
-    let window = EWindow {
-        lo: p.analysis.e_window_lo,
-        hi: p.analysis.e_window_hi,
-    };
-    let mid_strain: Vec<f64> = curve.iter().map(|c| c.axial_strain_mid).collect();
-    let stress: Vec<f64> = curve.iter().map(|c| c.stress_yy_pa).collect();
-    let mid = analyse_curve(&mid_strain, &stress, window);
-    Ok(UcsResult {
-        mid_youngs_modulus_pa: mid.youngs_modulus_pa,
-        mid_youngs_modulus_missing: mid.reason("youngs_modulus_pa").map(str::to_string),
-        final_state: final_state(e),
-        paper: properties(&curve, |c| c.stress_yy_pa, window),
-        platen: properties(&curve, |c| c.platen_stress_pa, window),
-        prep,
-        curve,
-        breaks,
-        stop_reason,
-        steps: e.step - start_step,
-        dt_s: e.config.dt,
-    })
+        check_health(e, Stage::Load, e.step - self.start_step)?;
+        Ok(None)
+    }
+
+    /// Runs the test to its stop.
+    pub fn run(&mut self, obs: &mut dyn Observer) -> Result<StopReason, RunError> {
+        loop {
+            if let Some(reason) = self.advance(obs)? {
+                return Ok(reason);
+            }
+        }
+    }
+
+    /// Runs the test to its stop and keeps, besides, its last state that did not
+    /// depend on the friction coefficient, if there was one: the point from which
+    /// [`UcsTest::with_friction`] continues the same test with another `mu`.
+    pub fn run_keeping_branch(
+        &mut self,
+        obs: &mut dyn Observer,
+    ) -> Result<(StopReason, Option<UcsTest>), RunError> {
+        let mut branch: Option<UcsTest> = None;
+        loop {
+            if self.friction_free() {
+                match &mut branch {
+                    Some(b) => b.clone_from(self),
+                    None => branch = Some(self.clone()),
+                }
+            }
+            if let Some(reason) = self.advance(obs)? {
+                return Ok((reason, branch));
+            }
+        }
+    }
+
+    /// The result of a stopped test: the curve analysed for E, UCS and the rest.
+    ///
+    /// # Panics
+    /// If the test has not stopped.
+    pub fn finish(self) -> UcsResult {
+        let stop_reason = self.stop.expect("finish is called on a stopped test");
+        let p = &self.params;
+        let window = EWindow {
+            lo: p.analysis.e_window_lo,
+            hi: p.analysis.e_window_hi,
+        };
+        let curve = self.curve;
+        let mid_strain: Vec<f64> = curve.iter().map(|c| c.axial_strain_mid).collect();
+        let stress: Vec<f64> = curve.iter().map(|c| c.stress_yy_pa).collect();
+        let mid = analyse_curve(&mid_strain, &stress, window);
+        UcsResult {
+            mid_youngs_modulus_pa: mid.youngs_modulus_pa,
+            mid_youngs_modulus_missing: mid.reason("youngs_modulus_pa").map(str::to_string),
+            final_state: final_state(&self.engine),
+            paper: properties(&curve, |c| c.stress_yy_pa, window),
+            platen: properties(&curve, |c| c.platen_stress_pa, window),
+            prep: self.prep,
+            curve,
+            breaks: self.breaks,
+            stop_reason,
+            steps: self.engine.step - self.start_step,
+            dt_s: self.engine.config.dt,
+        }
+    }
+}
+
+/// Runs the compression test on a prepared sample.
+pub fn run_ucs(p: &Params, sample: Sample, obs: &mut dyn Observer) -> Result<UcsResult, RunError> {
+    let mut test = UcsTest::new(p, sample);
+    test.run(obs)?;
+    Ok(test.finish())
 }
 
 /// The servo-controlled platen speed for the next record interval.

@@ -404,3 +404,39 @@ fn average_stress_obeys_the_virial_theorem_at_rest() {
     let floor = -e.wall(WallId::Bottom).fy;
     assert!(((floor - f_top - weight) / (f_top + weight)).abs() < 1e-3);
 }
+
+/// `friction_step` is the first step at which an unbonded pair overlaps, the only
+/// force that reads the friction coefficient; a bond never sets it.
+#[test]
+fn friction_step_marks_the_first_unbonded_overlap_and_bonds_never_set_it() {
+    // two unbonded discs closing at 2 v from a gap of 10.5 steps of closing: the
+    // contact pass of step s (counted from 0) sees the gap (10.5 - s) closings
+    let cfg = config(0.5, 0.0, 0.3, false);
+    let v = 10.0;
+    let closing = 2.0 * v * cfg.dt;
+    let mut e = pair(2.0 + 10.5 * closing, 0.0, false, cfg);
+    e.particles.vx[0] = v;
+    e.particles.vx[1] = -v;
+    for k in 0..30u64 {
+        e.step();
+        if k < 11 {
+            assert_eq!(e.friction_step, None, "no overlap before step {k}");
+        }
+    }
+    assert_eq!(
+        e.friction_step,
+        Some(11),
+        "gap at step k is (10.5 - k) closings"
+    );
+
+    // a bonded pair pushed into overlap and pulled apart: never
+    let mut e = pair(2.0, 0.0, false, config(0.5, 0.05, 0.3, false));
+    assert_eq!(e.bond_all(), 1);
+    e.particles.vx[0] = v;
+    e.particles.vx[1] = -v;
+    for _ in 0..200 {
+        e.step();
+    }
+    assert!(e.contacts.bonded[0], "the bond holds");
+    assert_eq!(e.friction_step, None);
+}

@@ -189,3 +189,42 @@ fn a_non_finite_state_is_caught_at_the_next_step() {
     assert_eq!(f.step, 11);
     assert_eq!(f.kind, rockdem::engine::FaultKind::NonFinite);
 }
+
+/// A test forked at its last friction-free state and continued with another
+/// friction coefficient gives the same result, bit for bit, as that test run
+/// from the start: the fork is exact, not an approximation.
+#[test]
+fn a_test_forked_before_friction_mattered_equals_the_test_run_from_the_start() {
+    let p = small();
+    let (discs, dep) = rockdem::sample::packing_discs(&p, &mut Silent).unwrap();
+    let mut q = p.clone();
+    q.contact.mu = 0.0;
+    let direct = rockdem::sample::prepare(&q, discs.clone(), dep, &mut Silent).unwrap();
+    let direct = rockdem::ucs::run_ucs(&q, direct, &mut Silent).unwrap();
+    let sample = rockdem::sample::prepare(&p, discs, dep, &mut Silent).unwrap();
+
+    let mut first = rockdem::ucs::UcsTest::new(&p, sample);
+    let (_, branch) = first.run_keeping_branch(&mut Silent).unwrap();
+    let branch = branch.expect("the release and the first interval did not touch friction");
+    // the fork point lies inside the loading, and the test did depend on mu later
+    assert!(branch.steps() > 0, "nothing shared");
+    assert!(branch.steps() < first.steps());
+    assert!(!first.friction_free());
+    let a = first.finish();
+    assert!(
+        a.final_state != direct.final_state,
+        "mu matters after the fork point"
+    );
+
+    let mut fork = branch.with_friction(&q).expect("only mu differs");
+    fork.run(&mut Silent).unwrap();
+    assert!(
+        fork.finish() == direct,
+        "the fork differs from the direct run"
+    );
+
+    // anything else than mu is refused
+    let mut other = q.clone();
+    other.contact.kt_ratio *= 0.5;
+    assert!(branch.with_friction(&other).is_none());
+}

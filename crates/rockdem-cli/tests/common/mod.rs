@@ -41,7 +41,9 @@ pub fn tiny_study(realizations: u32) -> String {
 
 pub fn bin() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_rockdem"));
-    c.env("RUST_BACKTRACE", "0");
+    // the user packing cache of `rockdem ucs` stays out of the tests
+    c.env("RUST_BACKTRACE", "0")
+        .env("ROCKDEM_PACKING_CACHE", "off");
     c
 }
 
