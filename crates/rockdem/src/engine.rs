@@ -113,7 +113,7 @@ struct ContactSums {
     /// Sum of |f| over pairs that carry a force, and their number.
     force_sum: f64,
     loaded: u32,
-    /// Some unbonded pair overlapped: its force depended on the friction coefficient.
+    /// Some unbonded pair touched: its force depended on the friction coefficient.
     touched: bool,
 }
 
@@ -181,11 +181,11 @@ pub struct Engine {
     /// or force ratio, an overlap above [`MAX_OVERLAP_RATIO`] of a radius, or a
     /// kinetic energy growing geometrically (see [`crate::runaway`]).
     pub fault: Option<Fault>,
-    /// The first step at which an unbonded pair overlapped (`None`: not yet). Only
-    /// such a pair's force depends on the friction coefficient `law.mu` (a bond's
-    /// does not), so up to this step the state is the same for every `mu`: a
-    /// study that varies `mu` continues its siblings from one state
-    /// ([`crate::ucs::UcsTest::with_friction`]).
+    /// The first step at which an unbonded pair touched or a bond broke (`None`:
+    /// not yet). Only the Coulomb law of an unbonded overlapping pair reads the
+    /// friction coefficient `law.mu` (a bond does not), so before this step the
+    /// state is the same for every `mu`: a study that varies `mu` continues its
+    /// siblings from one state ([`crate::ucs::UcsTest::with_friction`]).
     pub friction_step: Option<u64>,
     /// Smallest mean contact force the force ratio divides by: the force of an
     /// overlap of 1e-9 of the smallest radius. Keeps the ratio meaningful for an
@@ -354,7 +354,9 @@ impl Engine {
         if csum.breaks > 0 {
             self.log_breaks();
         }
-        if csum.touched && self.friction_step.is_none() {
+        // a bond that breaks in shear while overlapping goes through the Coulomb
+        // law at once: any break counts (cheaper than telling them apart)
+        if (csum.touched || csum.breaks > 0) && self.friction_step.is_none() {
             self.friction_step = Some(self.step);
         }
         let psum = if measure {
@@ -828,6 +830,8 @@ fn contact_chunk<const MEASURE: bool>(
     let nb = out.fx.len();
     let (sfx, sfy, stq) = (&mut out.fx[..nb], &mut out.fy[..nb], &mut out.torque[..nb]);
     let mut g = Geometry::default();
+    // a local, not a field of `s`: kept in a register through the loop
+    let mut touched = false;
     let mut t0 = 0;
     while t0 < n {
         let t1 = (t0 + TILE).min(n);
@@ -845,6 +849,9 @@ fn contact_chunk<const MEASURE: bool>(
             let sum = ai + aj;
             // open and unbonded: no force
             g.open[t] = !bonded[k] && d2 >= sum * sum;
+            // unbonded and touching: the Coulomb law, which reads mu (here, not in
+            // pass 2: there it costs 10 % of the step's instructions, here 1 %)
+            touched |= !bonded[k] & (d2 < sum * sum);
             let d = d2.sqrt();
             let (nx, ny) = (dx / d, dy / d);
             let (tx, ty) = (-ny, nx);
@@ -881,8 +888,6 @@ fn contact_chunk<const MEASURE: bool>(
             let (nx, ny, delta) = (g.nx[t], g.ny[t], g.delta[t]);
             let (tx, ty) = (-ny, nx);
             let (f, br) = pair_force(law, &mut bonded[k], &mut xi[k], delta, g.vt[t], dt);
-            // unbonded and overlapping: the force went through the friction law
-            s.touched |= !bonded[k] & (delta > 0.0);
             if let Some(mode) = br {
                 broke[k] = match mode {
                     BreakMode::Tensile => 1,
@@ -933,6 +938,7 @@ fn contact_chunk<const MEASURE: bool>(
         }
         t0 = t1;
     }
+    s.touched = touched;
     s
 }
 

@@ -405,10 +405,11 @@ fn average_stress_obeys_the_virial_theorem_at_rest() {
     assert!(((floor - f_top - weight) / (f_top + weight)).abs() < 1e-3);
 }
 
-/// `friction_step` is the first step at which an unbonded pair overlaps, the only
-/// force that reads the friction coefficient; a bond never sets it.
+/// `friction_step` is the first step at which an unbonded pair overlaps (the only
+/// force that reads the friction coefficient) or a bond breaks; an intact bond
+/// never sets it.
 #[test]
-fn friction_step_marks_the_first_unbonded_overlap_and_bonds_never_set_it() {
+fn friction_step_marks_the_first_unbonded_overlap_and_intact_bonds_never_set_it() {
     // two unbonded discs closing at 2 v from a gap of 10.5 steps of closing: the
     // contact pass of step s (counted from 0) sees the gap (10.5 - s) closings
     let cfg = config(0.5, 0.0, 0.3, false);
