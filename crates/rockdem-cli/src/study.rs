@@ -211,16 +211,39 @@ fn record_failure(dir: &Path, case: &Case, f: &Failure) -> Result<(), Failure> {
     )
 }
 
+/// The stored failure of `case`, its diagnosis, if there is one. A record that
+/// cannot be read or is not what [`record_failure`] writes is an error naming
+/// the file: left alone, it would keep the case from ever being rerun.
+fn read_failure(dir: &Path, case: &Case) -> Result<Option<String>, Failure> {
+    let path = failed_path(dir, case);
+    let corrupt = |why: String| {
+        Failure::bad_input(format!(
+            "run record {} is corrupt ({why}); delete it to rerun the case {}",
+            path.display(),
+            case.id
+        ))
+    };
+    let text = match fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(corrupt(e.to_string())),
+    };
+    let v: Value = serde_json::from_str(&text).map_err(|e| corrupt(e.to_string()))?;
+    match v["error"].as_str() {
+        Some(message) => Ok(Some(message.to_string())),
+        None => Err(corrupt("it has no error message".into())),
+    }
+}
+
 /// The stored failures of `cases`: (case id, diagnosis).
-fn failures(dir: &Path, cases: &[Case]) -> Vec<(String, String)> {
-    cases
-        .iter()
-        .filter_map(|c| {
-            let text = fs::read_to_string(failed_path(dir, c)).ok()?;
-            let v: Value = serde_json::from_str(&text).ok()?;
-            Some((c.id.clone(), v["error"].as_str().unwrap_or("").to_string()))
-        })
-        .collect()
+fn failures(dir: &Path, cases: &[Case]) -> Result<Vec<(String, String)>, Failure> {
+    let mut out = Vec::new();
+    for c in cases {
+        if let Some(message) = read_failure(dir, c)? {
+            out.push((c.id.clone(), message));
+        }
+    }
+    Ok(out)
 }
 
 /// A run that failed on its own (exit code 3: unstable, not settled, empty
@@ -1137,7 +1160,7 @@ fn print_report(
     present: usize,
     missing: usize,
 ) -> Result<(), Failure> {
-    let failed = failures(dir, &spec.cases());
+    let failed = failures(dir, &spec.cases())?;
     let missing = missing - failed.len();
     let failed_part = match failed.len() {
         0 => String::new(),
@@ -1169,6 +1192,7 @@ fn print_report(
 fn check_stored(dir: &Path, spec: &StudySpec) -> Result<(), Failure> {
     for c in spec.cases() {
         read_run(dir, &c)?;
+        read_failure(dir, &c)?;
     }
     Ok(())
 }

@@ -337,4 +337,28 @@ fn a_run_that_fails_is_recorded_and_the_study_goes_on() {
     assert!(dir.join("runs/c000-r0/summary.json").is_file());
     let rows = results_without_wall(&dir);
     assert_eq!(rows.len(), 2, "header + the one run that worked");
+
+    // a damaged failure record is named before anything runs, and deleting it
+    // as told reruns the case to the same record
+    let failed = dir.join("runs/c001-r0.failed.json");
+    fs::write(&failed, &record[..record.len() / 2]).unwrap();
+    for command in [
+        args.to_vec(),
+        vec!["study", "report", dir.to_str().unwrap()],
+    ] {
+        let out = rockdem(&command);
+        assert_eq!(out.status.code(), Some(2), "{command:?}");
+        let err = text(&out.stderr);
+        assert!(
+            err.contains("c001-r0.failed.json")
+                && err.contains("corrupt")
+                && err.contains("delete it"),
+            "{err}"
+        );
+    }
+    fs::remove_file(&failed).unwrap();
+    let out = rockdem(&args);
+    assert_eq!(out.status.code(), Some(EXIT_RUN_FAILED));
+    assert_eq!(fs::read_to_string(&failed).unwrap(), record);
+    assert_eq!(results_without_wall(&dir), rows);
 }
