@@ -30,7 +30,12 @@ struct PackingFile {
 
 /// Where the packing of `p` is kept in `dir`.
 pub fn path(dir: &Path, p: &Params) -> PathBuf {
-    dir.join(format!("{}.toml", fingerprint(&packing_params(p))))
+    file(dir, &fingerprint(&packing_params(p)))
+}
+
+/// The file of the packing with fingerprint `fp` in `dir`.
+fn file(dir: &Path, fp: &str) -> PathBuf {
+    dir.join(format!("{fp}.toml"))
 }
 
 /// The packing of `p` kept in `dir`, if there is one (only reads). A file that
@@ -39,7 +44,7 @@ pub fn path(dir: &Path, p: &Params) -> PathBuf {
 pub fn load(dir: &Path, p: &Params) -> Result<Option<(Vec<Disc>, u64)>, Failure> {
     let pp = packing_params(p);
     let fp = fingerprint(&pp);
-    let path = path(dir, p);
+    let path = file(dir, &fp);
     let text = match fs::read_to_string(&path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
@@ -77,16 +82,18 @@ pub fn load(dir: &Path, p: &Params) -> Result<Option<(Vec<Disc>, u64)>, Failure>
 /// Keeps the packing of `p` in `dir` (written atomically; `dir` must exist).
 pub fn store(dir: &Path, p: &Params, discs: &[Disc], steps: u64) -> Result<(), Failure> {
     let pp = packing_params(p);
+    let fp = fingerprint(&pp);
+    let path = file(dir, &fp);
     let f = PackingFile {
         version: rockdem::VERSION.into(),
-        fingerprint: fingerprint(&pp),
+        fingerprint: fp,
         params: pp,
         deposition_steps: steps,
         disc_count: discs.len(),
         discs: discs.to_vec(),
     };
     write_atomic(
-        &path(dir, p),
+        &path,
         toml::to_string(&f).expect("packing serializes").as_bytes(),
     )
 }

@@ -314,65 +314,69 @@ fn run_in_group(
     }
     let started = std::time::Instant::now();
     let visual = visuals.cases.contains(&case.id);
-    // a visual case records every frame from the start: it never starts from a branch
+    // a case with pictures records every frame from the start: it never
+    // continues a branch
     let fork = branch
         .filter(|_| !visual)
-        .and_then(|b| Some((b.test.with_friction(&case.params)?, b.from.clone())));
-    let packed = match fork {
-        Some(_) => None,
-        None => Some(packing(dir, &case.params)?),
+        .and_then(|b| Some((b.test.with_friction(&case.params)?, b.from.as_str())));
+    let start = match fork {
+        Some((test, from)) => Start::Branch(Box::new(test), from),
+        None => {
+            let (discs, deposition_steps) = packing(dir, &case.params)?;
+            Start::Packing(discs, deposition_steps)
+        }
     };
     remove_stale_staging(dir, case);
     let staging = Staging::new(&run_dir(dir, case))?;
-    let mut shared = None;
-    let mut kept = None;
-    let (result, captured) = if visual {
-        let (discs, dep_steps) = packed.expect("a visual case starts from its packing");
-        let settings = crate::capture::Settings {
-            snapshot_every: 20,
-            vtk_every: Some(visuals.vtk_every.max(1)),
-        };
-        let mut obs = crate::interrupt::Watch(crate::capture::Recorder::new(
+    let mut recorder = if visual {
+        Some(crate::interrupt::Watch(crate::capture::Recorder::new(
             crate::progress::Bars::hidden(),
-            settings,
+            crate::capture::Settings {
+                snapshot_every: 20,
+                vtk_every: Some(visuals.vtk_every.max(1)),
+            },
             &staging,
-        )?);
-        let sample = rockdem::sample::prepare(&case.params, discs, dep_steps, &mut obs)?;
-        let result = rockdem::ucs::run_ucs(&case.params, sample, &mut obs);
-        let captured = obs.0.finish();
-        let result = match result {
-            Ok(r) => r,
-            Err(e) => return Err(captured.err().unwrap_or_else(|| e.into())),
-        };
-        (result, Some(captured?))
+        )?))
     } else {
-        let stop = &mut crate::interrupt::Stop;
-        let mut test = match (fork, packed) {
-            (Some((test, from)), _) => {
+        None
+    };
+    let mut stop = crate::interrupt::Stop;
+    let obs: &mut dyn rockdem::run::Observer = match &mut recorder {
+        Some(r) => r,
+        None => &mut stop,
+    };
+    let mut shared = None;
+    let ran = (|| -> Result<_, rockdem::run::RunError> {
+        let mut test = match start {
+            Start::Branch(test, from) => {
                 shared = Some(serde_json::json!({
                     "from": from,
                     "release_steps": test.prep().release_steps,
                     "loading_steps": test.steps(),
                 }));
-                test
+                *test
             }
-            (None, Some((discs, dep_steps))) => {
-                let sample = rockdem::sample::prepare(&case.params, discs, dep_steps, stop)?;
+            Start::Packing(discs, deposition_steps) => {
+                let sample = rockdem::sample::prepare(&case.params, discs, deposition_steps, obs)?;
                 rockdem::ucs::UcsTest::new(&case.params, sample)
             }
-            (None, None) => unreachable!("a case starts from a branch or a packing"),
         };
-        if keep {
-            let (_, b) = test.run_keeping_branch(stop)?;
-            kept = b.map(|test| Branch {
-                test,
-                from: case.id.clone(),
-            });
+        let kept = if keep {
+            test.run_keeping_branch(obs)?.1
         } else {
-            test.run(stop)?;
-        }
-        (test.finish(), None)
+            test.run(obs)?;
+            None
+        };
+        Ok((test, kept))
+    })();
+    // a frame that could not be written stops the run: say so rather than "cancelled"
+    let captured = recorder.map(|r| r.0.finish());
+    let (test, kept) = match ran {
+        Ok(r) => r,
+        Err(e) => return Err(captured.and_then(Result::err).unwrap_or_else(|| e.into())),
     };
+    let captured = captured.transpose()?;
+    let result = test.finish();
     let mut summary = output::summary(&case.params, &result, started.elapsed().as_secs_f64(), 1);
     summary["case"] = Value::String(case.id.clone());
     summary["realization"] = Value::from(case.realization);
@@ -391,21 +395,26 @@ fn run_in_group(
         crate::pictures::write_all(&staging, &case.params, &result, captured, false)?;
     }
     staging.commit()?;
-    Ok(kept)
+    Ok(kept.map(|test| Branch {
+        test,
+        from: case.id.clone(),
+    }))
+}
+
+/// Where a case starts: a sibling's branch (and the case that left it), or its
+/// packing (discs and deposition steps).
+enum Start<'a> {
+    Branch(Box<rockdem::ucs::UcsTest>, &'a str),
+    Packing(Vec<Disc>, u64),
 }
 
 /// The cases that can share a branch: the same parameters but `contact.mu`, in
 /// the order given (the first of a group runs from its packing, the others
 /// continue from its branch).
 fn friction_groups<'a>(cases: &[&'a Case]) -> Vec<Vec<&'a Case>> {
-    let key = |c: &Case| {
-        let mut p = c.params.clone();
-        p.contact.mu = 0.0;
-        fingerprint(&p)
-    };
     let mut groups: Vec<(String, Vec<&Case>)> = Vec::new();
     for c in cases {
-        let k = key(c);
+        let k = fingerprint(&rockdem::ucs::without_friction(&c.params));
         match groups.iter_mut().find(|(g, _)| *g == k) {
             Some((_, g)) => g.push(c),
             None => groups.push((k, vec![c])),

@@ -247,19 +247,9 @@ impl UcsTest {
         &self.prep
     }
 
-    /// The sample as it is now.
-    pub fn engine(&self) -> &crate::engine::Engine {
-        &self.engine
-    }
-
-    /// Why the test stopped (`None`: still running).
-    pub fn stopped(&self) -> Option<StopReason> {
-        self.stop
-    }
-
     /// True while the test has not depended on the friction coefficient
-    /// `contact.mu`: no unbonded pair has overlapped, in the release or since
-    /// (see [`crate::engine::Engine::friction_step`]).
+    /// `contact.mu`: no unbonded pair has touched and no bond has broken, in the
+    /// release or since (see [`crate::engine::Engine::friction_step`]).
     pub fn friction_free(&self) -> bool {
         self.engine.friction_step.is_none()
     }
@@ -271,14 +261,12 @@ impl UcsTest {
     /// this point, bit for bit, so continuing the fork gives exactly its result:
     /// a study over `mu` runs the shared release and elastic loading once.
     pub fn with_friction(&self, p: &Params) -> Option<UcsTest> {
-        let mut same = p.clone();
-        same.contact.mu = self.params.contact.mu;
-        if same != self.params || !self.friction_free() {
+        if without_friction(p) != without_friction(&self.params) || !self.friction_free() {
             return None;
         }
         let mut fork = self.clone();
-        fork.params.contact.mu = p.contact.mu;
-        fork.engine.config.law.mu = p.contact.mu;
+        fork.params = p.clone();
+        fork.engine.config = crate::sample::test_config(p);
         Some(fork)
     }
 
@@ -431,6 +419,15 @@ impl UcsTest {
             dt_s: self.engine.config.dt,
         }
     }
+}
+
+/// The parameters with `contact.mu` at 0: two tests whose parameters agree on
+/// these share their state until friction first matters
+/// ([`UcsTest::with_friction`]).
+pub fn without_friction(p: &Params) -> Params {
+    let mut q = p.clone();
+    q.contact.mu = 0.0;
+    q
 }
 
 /// Runs the compression test on a prepared sample.
