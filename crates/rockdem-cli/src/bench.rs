@@ -13,15 +13,17 @@ fn sample(params: &Params) -> Result<Sample, Failure> {
     Ok(prepare(params, discs, steps, &mut Silent)?)
 }
 
-/// Loads `sample` on for `steps` steps on `threads` threads; ns per
-/// particle-step, the median of three timed runs. The sample is not copied (a
-/// copy would double the peak memory measured at a million discs): a second
-/// call goes on from where the first one stopped, a little further into the test.
+/// Loads `sample` on for `windows` timed runs of `steps` steps on `threads`
+/// threads; ns per particle-step, the median of the runs. The sample is not
+/// copied (a copy would double the peak memory measured at a million discs): a
+/// second call goes on from where the first one stopped, a little further into
+/// the test.
 fn time_loading(
     sample: &mut Sample,
     params: &Params,
     threads: usize,
     steps: u64,
+    windows: usize,
 ) -> Result<f64, Failure> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
@@ -33,14 +35,14 @@ fn time_loading(
     let mut times = Vec::new();
     pool.install(|| {
         e.run(steps / 4); // warm-up: caches, first neighbour rebuild
-        for _ in 0..3 {
+        for _ in 0..windows {
             let t = Instant::now();
             e.run(steps);
             times.push(t.elapsed().as_secs_f64() * 1e9 / (n * steps as f64));
         }
     });
     times.sort_by(f64::total_cmp);
-    Ok(times[1])
+    Ok(times[windows / 2])
 }
 
 fn failed(message: String) -> Failure {
@@ -116,6 +118,11 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
             .map(|n| n.get())
             .unwrap_or(1),
     };
+    if steps < 4 {
+        return Err(Failure::bad_input(format!(
+            "--steps = {steps}: must be at least 4 (the large case times a quarter of them)"
+        )));
+    }
     if large < 4 {
         return Err(Failure::bad_input(format!(
             "--large = {large}: must be at least 4"
@@ -129,7 +136,8 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     let p4k = Params::default();
     say("preparing the default 4000-disc sample (deposition, bonding, release) ...");
     let mut s4k = sample(&p4k)?;
-    let ns_4k = time_loading(&mut s4k, &p4k, 1, steps)?;
+    // seven runs of 0.3 s each: bursts of the host's load fall into a few of them
+    let ns_4k = time_loading(&mut s4k, &p4k, 1, steps, 7)?;
     drop(s4k);
 
     let pl = rockdem::sample::benchmark_lattice(large);
@@ -139,8 +147,8 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     ));
     let mut sl = sample(&pl)?;
     let n_large = sl.engine.particles.len();
-    let ns_large_1 = time_loading(&mut sl, &pl, 1, steps / 4)?;
-    let ns_large_all = time_loading(&mut sl, &pl, all, steps / 4)?;
+    let ns_large_1 = time_loading(&mut sl, &pl, 1, steps / 4, 3)?;
+    let ns_large_all = time_loading(&mut sl, &pl, all, steps / 4, 3)?;
     let bytes_per_particle = peak_resident_bytes().map(|b| b as f64 / n_large as f64);
     drop(sl);
     let ucs_wall = if ucs {
@@ -168,7 +176,7 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         println!("{out}");
     } else {
         println!(
-            "rockdem {} engine benchmark (median of 3, loading step)",
+            "rockdem {} engine benchmark (median of 7 runs at 4000 discs, of 3 at the large case; loading step)",
             rockdem::VERSION
         );
         println!("  bonded 4000-disc deposit, 1 thread        {ns_4k:8.1} ns / particle-step");

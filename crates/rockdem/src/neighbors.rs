@@ -81,7 +81,9 @@ impl Contacts {
     }
 }
 
-/// Cell grid and the reference positions of the last rebuild.
+/// The search settings and the reference positions of the last rebuild. The
+/// cell grid lives only during a rebuild (18 bytes a disc that a step never
+/// reads).
 #[derive(Debug, Clone, Default)]
 pub struct NeighborSearch {
     /// Verlet skin, m.
@@ -90,11 +92,6 @@ pub struct NeighborSearch {
     pub reach: f64,
     x_ref: Vec<f64>,
     y_ref: Vec<f64>,
-    cell_start: Vec<u32>,
-    cell_items: Vec<u32>,
-    cell_of: Vec<u32>,
-    scratch: Vec<u32>,
-    fill: Vec<u32>,
     /// How many rebuilds so far.
     pub rebuilds: u64,
 }
@@ -150,7 +147,7 @@ impl NeighborSearch {
             ..Contacts::default()
         };
         if n == 0 {
-            build_blocks(n, &mut new, &mut self.fill);
+            build_blocks(n, &mut new);
             *c = new;
             return dropped;
         }
@@ -176,33 +173,33 @@ impl NeighborSearch {
             (nx, ny) = cells_for(cell);
         }
         let ncell = nx * ny;
-        self.cell_of.clear();
-        self.cell_of.extend((0..n).map(|k| {
-            let cx = ((p.x[k] - xmin) / cell) as usize;
-            let cy = ((p.y[k] - ymin) / cell) as usize;
-            (cy.min(ny - 1) * nx + cx.min(nx - 1)) as u32
-        }));
-        self.cell_start.clear();
-        self.cell_start.resize(ncell + 1, 0);
-        for &cc in &self.cell_of {
-            self.cell_start[cc as usize + 1] += 1;
+        let cell_of: Vec<u32> = (0..n)
+            .map(|k| {
+                let cx = ((p.x[k] - xmin) / cell) as usize;
+                let cy = ((p.y[k] - ymin) / cell) as usize;
+                (cy.min(ny - 1) * nx + cx.min(nx - 1)) as u32
+            })
+            .collect();
+        let mut cell_start = vec![0u32; ncell + 1];
+        for &cc in &cell_of {
+            cell_start[cc as usize + 1] += 1;
         }
         for k in 0..ncell {
-            self.cell_start[k + 1] += self.cell_start[k];
+            cell_start[k + 1] += cell_start[k];
         }
-        self.cell_items.clear();
-        self.cell_items.resize(n, 0);
-        self.fill.clear();
-        self.fill.extend_from_slice(&self.cell_start);
-        for k in 0..n {
-            let cc = self.cell_of[k] as usize;
-            self.cell_items[self.fill[cc] as usize] = k as u32;
-            self.fill[cc] += 1;
+        let mut cell_items = vec![0u32; n];
+        let mut fill = cell_start.clone();
+        for (k, &cc) in cell_of.iter().enumerate() {
+            let cc = cc as usize;
+            cell_items[fill[cc] as usize] = k as u32;
+            fill[cc] += 1;
         }
+        drop(fill);
+        let mut scratch: Vec<u32> = Vec::new();
 
         let mut old = 0usize;
-        for i in 0..n {
-            let ci = self.cell_of[i] as usize;
+        for (i, &ci) in cell_of.iter().enumerate() {
+            let ci = ci as usize;
             let (cx, cy) = ((ci % nx) as isize, (ci / nx) as isize);
             // every disc of the 3 x 3 cells is a candidate; the kept ones are
             // written without a branch (which would be mispredicted on about half
@@ -216,29 +213,27 @@ impl NeighborSearch {
             let total: usize = (y0..=y1)
                 .map(|yy| {
                     let (a, b) = row(yy);
-                    (self.cell_start[b + 1] - self.cell_start[a]) as usize
+                    (cell_start[b + 1] - cell_start[a]) as usize
                 })
                 .sum();
-            self.scratch.clear();
-            self.scratch.resize(total + 1, 0);
+            scratch.clear();
+            scratch.resize(total + 1, 0);
             let mut kept = 0;
             for yy in y0..=y1 {
                 // the cells of one row are adjacent in the cell list: one run
                 let (a, b) = row(yy);
-                for &jj in
-                    &self.cell_items[self.cell_start[a] as usize..self.cell_start[b + 1] as usize]
-                {
+                for &jj in &cell_items[cell_start[a] as usize..cell_start[b + 1] as usize] {
                     let j = jj as usize;
                     let ddx = p.x[i] - p.x[j];
                     let ddy = p.y[i] - p.y[j];
                     let reach = p.radius[i] + p.radius[j] + self.reach + self.skin;
-                    self.scratch[kept] = jj;
+                    scratch[kept] = jj;
                     kept += usize::from((j > i) & (ddx * ddx + ddy * ddy < reach * reach));
                 }
             }
-            self.scratch.truncate(kept);
-            self.scratch.sort_unstable();
-            for &jj in &self.scratch {
+            scratch.truncate(kept);
+            scratch.sort_unstable();
+            for &jj in &scratch {
                 // advance the old list to (i, jj), carrying the state of a matching pair
                 let key = ((i as u64) << 32) | jj as u64;
                 while old < c.len() && (((c.i[old] as u64) << 32) | c.j[old] as u64) < key {
@@ -259,6 +254,7 @@ impl NeighborSearch {
                 new.xi.push(xi);
             }
         }
+        drop((cell_of, cell_start, cell_items, scratch));
         let m = new.i.len();
         dropped.extend(
             (old..c.len())
@@ -267,12 +263,26 @@ impl NeighborSearch {
         );
         // the old table goes before the new one's force arrays are made
         *c = Contacts::default();
+        // The first rebuild starts from an empty table, so its arrays grew by
+        // doubling and hold up to twice the pairs (at a million discs, 38 bytes
+        // a disc of slack): give it back before the force arrays are made.
+        trim(&mut new.i);
+        trim(&mut new.j);
+        trim(&mut new.bonded);
+        trim(&mut new.xi);
         new.fx.resize(m, 0.0);
         new.fy.resize(m, 0.0);
         new.broke.resize(m, 0);
-        build_blocks(n, &mut new, &mut self.fill);
+        build_blocks(n, &mut new);
         *c = new;
         dropped
+    }
+}
+
+/// Gives back the capacity of `v` beyond its length plus an eighth.
+fn trim<T>(v: &mut Vec<T>) {
+    if v.capacity() > v.len() + v.len() / 8 + 64 {
+        v.shrink_to_fit();
     }
 }
 
@@ -296,8 +306,8 @@ pub fn block_len(n: usize) -> usize {
 }
 
 /// Cuts the sorted table into the blocks of [`block_len`] and lists the cross
-/// pairs; `fill` is scratch space.
-pub fn build_blocks(n: usize, c: &mut Contacts, fill: &mut Vec<u32>) {
+/// pairs.
+pub fn build_blocks(n: usize, c: &mut Contacts) {
     let len = block_len(n);
     let blocks = n.div_ceil(len);
     let block_of = |p: u32| p as usize / len;
@@ -339,8 +349,7 @@ pub fn build_blocks(n: usize, c: &mut Contacts, fill: &mut Vec<u32>) {
     for p in 0..n {
         c.cross_start[p + 1] += c.cross_start[p];
     }
-    fill.clear();
-    fill.extend_from_slice(&c.cross_start[..n]);
+    let mut fill = c.cross_start[..n].to_vec();
     c.cross_of.resize(m, 0);
     let mut slot = 0u32;
     for k in 0..c.len() {
