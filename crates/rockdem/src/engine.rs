@@ -527,7 +527,36 @@ impl Engine {
         };
         let work =
             |(k, (((((x, y), (vx, vy)), (fx, fy)), (om, tq)), wxi)): (usize, ParticleSlices)| {
-                particle_chunk::<MEASURE>(&shared, k * CHUNK, x, y, vx, vy, fx, fy, om, tq, wxi)
+                // rotation is a type parameter: its tests leave the loop
+                if shared.cfg.rotation {
+                    particle_chunk::<MEASURE, true>(
+                        &shared,
+                        k * CHUNK,
+                        x,
+                        y,
+                        vx,
+                        vy,
+                        fx,
+                        fy,
+                        om,
+                        tq,
+                        wxi,
+                    )
+                } else {
+                    particle_chunk::<MEASURE, false>(
+                        &shared,
+                        k * CHUNK,
+                        x,
+                        y,
+                        vx,
+                        vy,
+                        fx,
+                        fy,
+                        om,
+                        tq,
+                        wxi,
+                    )
+                }
             };
         let parallel = n >= PARALLEL_MIN && rayon::current_num_threads() > 1;
         self.particle_sums.clear();
@@ -736,7 +765,10 @@ fn contact_block<const MEASURE: bool>(
     let mut out = b.out;
     out.fx.fill(0.0);
     out.fy.fill(0.0);
-    out.torque.fill(0.0);
+    // without rotation no torque is formed or read: it stays 0
+    if cfg.rotation {
+        out.torque.fill(0.0);
+    }
     let mut sums = ContactSums::default();
     let m = b.i.len();
     let mut k0 = 0;
@@ -877,8 +909,10 @@ fn contact_chunk<const MEASURE: bool>(
             if g.open[t] {
                 // open, unbonded: no force, spring reset
                 xi[k] = 0.0;
-                fx[k] = 0.0;
-                fy[k] = 0.0;
+                if MEASURE {
+                    fx[k] = 0.0;
+                    fy[k] = 0.0;
+                }
                 if cj[k] as usize - first >= nb {
                     // a cross pair still fills its slot, with nothing
                     out.cross.push(0.0, 0.0, 0.0);
@@ -907,8 +941,11 @@ fn contact_chunk<const MEASURE: bool>(
                 f_n -= 2.0 * cfg.damping.gamma * (m_eff * k_n).sqrt() * g.vn[t];
             }
             let (f_x, f_y) = (f_n * nx + f.f_t * tx, f_n * ny + f.f_t * ty);
-            fx[k] = f_x;
-            fy[k] = f_y;
+            // stored only where they are read: after the last step of a run
+            if MEASURE {
+                fx[k] = f_x;
+                fy[k] = f_y;
+            }
             // i is in the block; j is in it too unless the pair crosses into a later one
             let (il, jl) = (i - first, j - first);
             sfx[il] += f_x;
@@ -1004,7 +1041,7 @@ fn sign(v: f64) -> f64 {
 
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn particle_chunk<const MEASURE: bool>(
+fn particle_chunk<const MEASURE: bool, const ROTATION: bool>(
     sh: &Shared,
     start: usize,
     x: &mut [f64],
@@ -1062,15 +1099,19 @@ fn particle_chunk<const MEASURE: bool>(
     // the per-particle sums live in registers, not in `s`, through the loop
     let (mut unbalanced_sum, mut kinetic, mut max_disp_sq) = (0.0f64, 0.0f64, 0.0f64);
     for k in 0..n {
-        // the contact pass left the sums of this disc's pairs in its block here
-        let (mut f_x, mut f_y, mut tq) = (fx[k], fy[k], torque[k]);
+        // the contact pass left the sums of this disc's pairs in its block here;
+        // without rotation no torque is formed (the array stays 0, unread)
+        let (mut f_x, mut f_y) = (fx[k], fy[k]);
+        let mut tq = if ROTATION { torque[k] } else { 0.0 };
         if cross {
             let slots = &c.cross_of[cross_start[k] as usize..cross_start[k + 1] as usize];
             for &slot in slots {
                 let slot = slot as usize;
                 f_x -= cross_fx[slot];
                 f_y -= cross_fy[slot];
-                tq += cross_tq[slot];
+                if ROTATION {
+                    tq += cross_tq[slot];
+                }
             }
         }
         let a = radius[k];
@@ -1091,14 +1132,16 @@ fn particle_chunk<const MEASURE: bool>(
             let (wvx, wvy) = wall.velocity();
             let mut vt = (vx[k] - wvx) * tx + (vy[k] - wvy) * ty;
             let l = a - 0.5 * delta;
-            if cfg.rotation {
+            if ROTATION {
                 vt -= l * omega[k];
             }
             let (f_n, f_t) = wall_force(cfg.k_wall, cfg.law.kt, cfg.mu_wall, xi, delta, vt, dt);
             let (wfx, wfy) = (f_n * wall.nx + f_t * tx, f_n * wall.ny + f_t * ty);
             f_x += wfx;
             f_y += wfy;
-            tq -= l * f_t;
+            if ROTATION {
+                tq -= l * f_t;
+            }
             s.wall_fx[w] -= wfx;
             s.wall_fy[w] -= wfy;
             s.wall_touching[w] += 1;
@@ -1112,7 +1155,9 @@ fn particle_chunk<const MEASURE: bool>(
         f_y -= m * cfg.g;
         fx[k] = f_x;
         fy[k] = f_y;
-        torque[k] = tq;
+        if ROTATION {
+            torque[k] = tq;
+        }
         if MEASURE {
             unbalanced_sum += (f_x * f_x + f_y * f_y).sqrt();
         }
@@ -1138,7 +1183,7 @@ fn particle_chunk<const MEASURE: bool>(
         x[k] += dt * vx[k];
         y[k] += dt * vy[k];
         // without rotation omega stays 0 and its energy is exactly 0: skip the division
-        let rot = if cfg.rotation {
+        let rot = if ROTATION {
             omega[k] += dt * (tq + dt_q) * inv_inertia[k];
             0.5 * omega[k] * omega[k] / inv_inertia[k]
         } else {

@@ -25,7 +25,11 @@ pub struct Contacts {
     pub bonded: Vec<bool>,
     /// Tangential spring displacement, m.
     pub xi: Vec<f64>,
-    /// Force on i (global frame) of the last step, N; the force on j is its negative.
+    /// Force on i (global frame), N; the force on j is its negative. Written on
+    /// the last step of every `Engine::run` (and by `Engine::step`), the step
+    /// whose state the stress and the pictures read; the steps between skip
+    /// the two stores (at a million discs, a sixth of the step's memory traffic).
+    /// Zero after a rebuild until then.
     pub fx: Vec<f64>,
     pub fy: Vec<f64>,
     /// Break of the last step: 0 none, 1 tensile, 2 shear.
