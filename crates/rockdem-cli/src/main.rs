@@ -319,19 +319,19 @@ fn run_ucs(
     Ok(())
 }
 
-/// Gives every buffer of 256 KiB or more its own mapping, returned to the
-/// system when it is freed. By default glibc raises that threshold to the size
-/// of the first such buffer freed, and serves the later big buffers of a large
-/// sample (the pair table, remade at every neighbour rebuild) from its heap,
-/// whose freed holes stay resident: at a million discs that was 30 bytes a disc
-/// (243 against 213, docs/performance.md). Small samples' buffers stay below the
-/// threshold and are served as before.
+/// Gives every buffer of 4 MiB or more its own mapping, returned to the system
+/// when it is freed. By default glibc raises that threshold to the size of the
+/// first such buffer freed, and then serves the big buffers of a large sample
+/// (the pair table, made anew at every neighbour rebuild) from its heap, whose
+/// freed holes stay resident: at a million discs that was about 30 bytes a
+/// disc (docs/performance.md). The buffers of samples below about 150 000
+/// discs stay under the threshold and are served as before.
 fn keep_large_buffers_returnable() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets an allocator parameter; it is called before any
     // other thread exists.
     unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 256 * 1024);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 4 << 20);
     }
 }
 
