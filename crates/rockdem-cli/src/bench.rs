@@ -14,7 +14,7 @@ fn sample(params: &Params) -> Result<Sample, Failure> {
 }
 
 /// Loads `sample` on for `windows` timed runs of `steps` steps on `threads`
-/// threads; ns per particle-step, the median of the runs. The sample is not
+/// threads; ns per particle-step of each run, in the order they ran. The sample is not
 /// copied (a copy would double the peak memory measured at a million discs): a
 /// second call goes on from where the first one stopped, a little further into
 /// the test.
@@ -24,7 +24,7 @@ fn time_loading(
     threads: usize,
     steps: u64,
     windows: usize,
-) -> Result<f64, Failure> {
+) -> Result<Vec<f64>, Failure> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -41,8 +41,14 @@ fn time_loading(
             times.push(t.elapsed().as_secs_f64() * 1e9 / (n * steps as f64));
         }
     });
-    times.sort_by(f64::total_cmp);
-    Ok(times[windows / 2])
+    Ok(times)
+}
+
+/// The median of `v` (not empty).
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[s.len() / 2]
 }
 
 fn failed(message: String) -> Failure {
@@ -137,7 +143,8 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     say("preparing the default 4000-disc sample (deposition, bonding, release) ...");
     let mut s4k = sample(&p4k)?;
     // seven runs of 0.3 s each: bursts of the host's load fall into a few of them
-    let ns_4k = time_loading(&mut s4k, &p4k, 1, steps, 7)?;
+    let runs_4k = time_loading(&mut s4k, &p4k, 1, steps, 7)?;
+    let ns_4k = median(&runs_4k);
     drop(s4k);
 
     let pl = rockdem::sample::benchmark_lattice(large);
@@ -147,8 +154,9 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     ));
     let mut sl = sample(&pl)?;
     let n_large = sl.engine.particles.len();
-    let ns_large_1 = time_loading(&mut sl, &pl, 1, steps / 4, 3)?;
-    let ns_large_all = time_loading(&mut sl, &pl, all, steps / 4, 3)?;
+    let runs_large_1 = time_loading(&mut sl, &pl, 1, steps / 4, 3)?;
+    let runs_large_all = time_loading(&mut sl, &pl, all, steps / 4, 3)?;
+    let (ns_large_1, ns_large_all) = (median(&runs_large_1), median(&runs_large_all));
     let bytes_per_particle = peak_resident_bytes().map(|b| b as f64 / n_large as f64);
     drop(sl);
     let ucs_wall = if ucs {
@@ -161,6 +169,7 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     let tag = if n_large >= 1_000_000 { "1m" } else { "large" };
     let mut out = serde_json::json!({
         "ns_per_particle_step_4k_1t": ns_4k,
+        "runs_4k_1t": runs_4k,
         "particles_large": n_large,
         "speedup_large": ns_large_1 / ns_large_all,
         "threads": all,
@@ -171,6 +180,8 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     });
     out[format!("ns_per_particle_step_{tag}_1t")] = ns_large_1.into();
     out[format!("ns_per_particle_step_{tag}_all")] = ns_large_all.into();
+    out[format!("runs_{tag}_1t")] = runs_large_1.into();
+    out[format!("runs_{tag}_all")] = runs_large_all.into();
     out[format!("bytes_per_particle_{tag}")] = bytes_per_particle.into();
     if json {
         println!("{out}");
