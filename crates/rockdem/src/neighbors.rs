@@ -386,6 +386,37 @@ mod tests {
     }
 
     #[test]
+    fn a_table_built_from_nothing_holds_little_more_than_its_pairs() {
+        // a triangular lattice: three pairs a disc, so the arrays of a table
+        // grown by doubling from empty would hold up to twice that
+        let (cols, rows) = (120, 100);
+        let discs: Vec<Disc> = (0..rows)
+            .flat_map(|r| {
+                (0..cols).map(move |c| Disc {
+                    x: 1.0 + 2.0 * c as f64 + if r % 2 == 1 { 1.0 } else { 0.0 },
+                    y: 1.0 + r as f64 * 3f64.sqrt(),
+                    r: 1.0,
+                })
+            })
+            .collect();
+        let p = Particles::from_discs(&discs, 1.0, 1.0);
+        let mut c = Contacts::default();
+        NeighborSearch::new(0.1, 0.0).rebuild(&p, &mut c);
+        let m = c.len();
+        let interior = 3 * cols * rows - 2 * cols - 2 * rows;
+        assert!(
+            m.abs_diff(interior) <= 2,
+            "{m} pairs against about {interior}"
+        );
+        let slack = m / 8 + 64;
+        assert!(c.i.capacity() <= m + slack, "i: {} for {m}", c.i.capacity());
+        assert!(c.j.capacity() <= m + slack, "j: {} for {m}", c.j.capacity());
+        assert!(c.bonded.capacity() <= m + slack);
+        assert!(c.xi.capacity() <= m + slack);
+        assert!(c.fx.capacity() <= m + slack && c.fy.capacity() <= m + slack);
+    }
+
+    #[test]
     fn grid_finds_exactly_the_brute_force_pairs_and_keeps_state() {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
         let discs: Vec<Disc> = (0..600)
