@@ -39,8 +39,16 @@ fn time_loading(
             let t = Instant::now();
             e.run(steps);
             times.push(t.elapsed().as_secs_f64() * 1e9 / (n * steps as f64));
+            // hand the breaks over, untimed, as a test does at its records
+            e.take_breaks();
         }
     });
+    if let Some(f) = e.fault {
+        return Err(failed(format!(
+            "the benchmark sample went unstable at step {} ({:?}): no figure to report",
+            f.step, f.kind
+        )));
+    }
     Ok(times)
 }
 

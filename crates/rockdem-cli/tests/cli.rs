@@ -948,3 +948,25 @@ fn a_kept_packing_gives_the_same_results_and_a_damaged_one_is_made_anew() {
         source(&out_dir)
     );
 }
+
+#[test]
+fn bench_rejects_settings_it_cannot_time_before_any_work() {
+    let tmp = tempdir();
+    for (args, needles) in [
+        (
+            &["bench", "--steps", "2"][..],
+            &["--steps = 2", "at least 4"][..],
+        ),
+        (
+            &["bench", "--large", "3"][..],
+            &["--large = 3", "at least 4"][..],
+        ),
+        (
+            &["bench", "--threads", "0"][..],
+            &["--threads = 0", "at least 1"][..],
+        ),
+    ] {
+        let out = run(tmp.path(), args);
+        assert_one_error_line(args, &out, EXIT_BAD_INPUT, needles);
+    }
+}
