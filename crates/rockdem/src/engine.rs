@@ -32,6 +32,21 @@ type Two<'a> = (&'a mut [f64], &'a mut [f64]);
 /// (omega, torque), wall springs.
 type ParticleSlices<'a> = ((((Two<'a>, Two<'a>), Two<'a>), Two<'a>), &'a mut [f64]);
 
+/// [`particle_chunk`] for one setting of its type parameters.
+type ParticleChunkFn = for<'a, 'b> fn(
+    &'a Shared<'b>,
+    usize,
+    &mut [f64],
+    &mut [f64],
+    &mut [f64],
+    &mut [f64],
+    &mut [f64],
+    &mut [f64],
+    &mut [f64],
+    &mut [f64],
+    &mut [f64],
+) -> ParticleSums;
+
 /// Damping applied in the step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Damping {
@@ -525,38 +540,15 @@ impl Engine {
             x_ref,
             y_ref,
         };
+        // rotation is a type parameter: its tests leave the loop
+        let chunk: ParticleChunkFn = if cfg.rotation {
+            particle_chunk::<MEASURE, true>
+        } else {
+            particle_chunk::<MEASURE, false>
+        };
         let work =
             |(k, (((((x, y), (vx, vy)), (fx, fy)), (om, tq)), wxi)): (usize, ParticleSlices)| {
-                // rotation is a type parameter: its tests leave the loop
-                if shared.cfg.rotation {
-                    particle_chunk::<MEASURE, true>(
-                        &shared,
-                        k * CHUNK,
-                        x,
-                        y,
-                        vx,
-                        vy,
-                        fx,
-                        fy,
-                        om,
-                        tq,
-                        wxi,
-                    )
-                } else {
-                    particle_chunk::<MEASURE, false>(
-                        &shared,
-                        k * CHUNK,
-                        x,
-                        y,
-                        vx,
-                        vy,
-                        fx,
-                        fy,
-                        om,
-                        tq,
-                        wxi,
-                    )
-                }
+                chunk(&shared, k * CHUNK, x, y, vx, vy, fx, fy, om, tq, wxi)
             };
         let parallel = n >= PARALLEL_MIN && rayon::current_num_threads() > 1;
         self.particle_sums.clear();
