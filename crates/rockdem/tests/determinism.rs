@@ -135,3 +135,77 @@ fn two_runs_with_the_same_seed_are_bit_identical() {
     assert_eq!(a.breaks, b.breaks);
     assert_eq!(a.prep, b.prep);
 }
+
+/// A step reads only the state before it: every disc's new velocity and position
+/// follow from the pair forces of the old positions and velocities (computed here
+/// pair by pair with the contact law), whether the disc lies inside a block or at
+/// its edge, where cross pairs act on it. A disc advanced before a pair read it,
+/// advanced twice or not at all would show here.
+#[test]
+fn a_step_follows_from_the_state_before_it_in_every_block() {
+    let mut p = Params::default();
+    p.sample.kind = SampleKind::Triangular;
+    p.sample.columns = 128;
+    p.sample.rows = 3 * rockdem::neighbors::MIN_BLOCK / 128 + 20;
+    p.gravity.g = 0.0;
+    p.damping.model = rockdem::params::DampingModel::None;
+    p.contact.kt_ratio = 0.4;
+    let discs = rockdem::sample::triangular(&p);
+    let mut e = Engine::new(
+        Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
+        rockdem::sample::test_config(&p),
+    );
+    e.bond_all();
+    for q in 0..e.particles.len() {
+        let (x, y) = (e.particles.x[q], e.particles.y[q]);
+        e.particles.vx[q] = 1e-3 * (y * 0.013).sin();
+        e.particles.vy[q] = 1e-3 * (x * 0.021).cos();
+    }
+    e.run(10);
+    assert!(
+        !e.contacts.cross_fx.is_empty() && e.contacts.block_pairs.len() > 3,
+        "several blocks, with pairs crossing between them"
+    );
+    let before = e.particles.clone();
+    let (mut bonded, mut xi) = (e.contacts.bonded.clone(), e.contacts.xi.clone());
+    let (ci, cj) = (e.contacts.i.clone(), e.contacts.j.clone());
+    let (law, dt) = (e.config.law, e.config.dt);
+    e.step();
+    let n = before.len();
+    let (mut fx, mut fy) = (vec![0.0; n], vec![0.0; n]);
+    for k in 0..ci.len() {
+        let (i, j) = (ci[k] as usize, cj[k] as usize);
+        let (dx, dy) = (before.x[i] - before.x[j], before.y[i] - before.y[j]);
+        let d = (dx * dx + dy * dy).sqrt();
+        let (nx, ny) = (dx / d, dy / d);
+        let (tx, ty) = (-ny, nx);
+        let vt = (before.vx[i] - before.vx[j]) * tx + (before.vy[i] - before.vy[j]) * ty;
+        let delta = before.radius[i] + before.radius[j] - d;
+        let (f, _) = rockdem::contact::pair_force(&law, &mut bonded[k], &mut xi[k], delta, vt, dt);
+        let (f_x, f_y) = (f.f_n * nx + f.f_t * tx, f.f_n * ny + f.f_t * ty);
+        fx[i] += f_x;
+        fy[i] += f_y;
+        fx[j] -= f_x;
+        fy[j] -= f_y;
+    }
+    let v_scale = before.vx.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let x_scale = before.x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let a = &e.particles;
+    for q in 0..n {
+        let vx = before.vx[q] + dt * fx[q] * before.inv_mass[q];
+        let vy = before.vy[q] + dt * fy[q] * before.inv_mass[q];
+        let (x, y) = (before.x[q] + dt * vx, before.y[q] + dt * vy);
+        assert!(
+            (a.vx[q] - vx).abs() <= 1e-9 * v_scale && (a.vy[q] - vy).abs() <= 1e-9 * v_scale,
+            "disc {q}: velocity ({}, {}) against ({vx}, {vy}) from the state before the step",
+            a.vx[q],
+            a.vy[q]
+        );
+        assert!(
+            (a.x[q] - x).abs() <= 1e-13 * x_scale && (a.y[q] - y).abs() <= 1e-13 * x_scale,
+            "disc {q}: position ({}, {}) against ({x}, {y})",
+            a.x[q],
+            a.y[q]
+        );
+    }
+}
