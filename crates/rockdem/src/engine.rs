@@ -211,6 +211,10 @@ pub struct Engine {
     /// Work done on the particles by the moving walls since the start, J.
     wall_work: f64,
     needs_rebuild: bool,
+    /// The contact law's geometry four pairs at a time (AVX2), on when the CPU
+    /// has it (where it has not, the scalar loop runs whatever this says). The
+    /// results are the same bits either way; tests switch it off to show that.
+    pub vector_geometry: bool,
     contact_sums: Vec<ContactSums>,
     particle_sums: Vec<ParticleSums>,
 }
@@ -266,6 +270,7 @@ impl Engine {
             fault: None,
             friction_step: None,
             needs_rebuild: true,
+            vector_geometry: vector_geometry_available(),
             contact_sums: Vec::new(),
             particle_sums: Vec::new(),
         }
@@ -470,7 +475,8 @@ impl Engine {
             (&mut p.fx, &mut p.fy, &mut p.torque),
             c,
         );
-        let work = |b: Block| contact_block::<MEASURE>(cfg, &kin, b);
+        let vector = self.vector_geometry;
+        let work = |b: Block| contact_block::<MEASURE>(cfg, &kin, vector, b);
         self.contact_sums.clear();
         if blocks.len() > 1 && rayon::current_num_threads() > 1 {
             blocks
@@ -752,6 +758,7 @@ fn split_blocks<'a>(
 fn contact_block<const MEASURE: bool>(
     cfg: &EngineConfig,
     kin: &Kinematics,
+    vector: bool,
     b: Block,
 ) -> ContactSums {
     let mut out = b.out;
@@ -771,6 +778,7 @@ fn contact_block<const MEASURE: bool>(
         let s = contact_chunk::<MEASURE>(
             cfg,
             kin,
+            vector,
             &b.i[k0..k1],
             &b.j[k0..k1],
             &mut b.bonded[k0..k1],
@@ -828,6 +836,7 @@ impl CrossSlots<'_> {
 fn contact_chunk<const MEASURE: bool>(
     cfg: &EngineConfig,
     p: &Kinematics,
+    vector: bool,
     ci: &[u32],
     cj: &[u32],
     bonded: &mut [bool],
@@ -863,7 +872,19 @@ fn contact_chunk<const MEASURE: bool>(
         // pair depends on another, so the long chain of each (square root,
         // division) overlaps with the next ones'. Open pairs are computed too and
         // not used: cheaper than a branch that a deposit would mispredict.
-        for (t, k) in (t0..t1).enumerate() {
+        // With AVX2, four pairs at a time, the same operations in each lane; the
+        // scalar loop does the rest of the tile.
+        let (done, touch) = vector_geometry(
+            vector,
+            p,
+            cfg.rotation,
+            &ci[t0..t1],
+            &cj[t0..t1],
+            &bonded[t0..t1],
+            &mut g,
+        );
+        touched |= touch;
+        for (t, k) in (t0 + done..t1).enumerate().map(|(t, k)| (t + done, k)) {
             let (i, j) = (ci[k] as usize, cj[k] as usize);
             assert!(i < np && j < np, "pair ({i}, {j}) out of range");
             let dx = px[i] - px[j];
@@ -969,6 +990,60 @@ fn contact_chunk<const MEASURE: bool>(
     }
     s.touched = touched;
     s
+}
+
+/// True when this CPU runs the geometry four pairs at a time.
+fn vector_geometry_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        crate::geometry_x86::available()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// The geometry of the tile's first pairs, four at a time, if `vector` (and the
+/// CPU has AVX2): how many it did, and whether an unbonded pair touches.
+#[inline]
+fn vector_geometry(
+    vector: bool,
+    p: &Kinematics,
+    rotation: bool,
+    ci: &[u32],
+    cj: &[u32],
+    bonded: &[bool],
+    g: &mut Geometry,
+) -> (usize, bool) {
+    #[cfg(target_arch = "x86_64")]
+    if vector && crate::geometry_x86::available() {
+        let discs = crate::geometry_x86::Discs {
+            x: p.x,
+            y: p.y,
+            vx: p.vx,
+            vy: p.vy,
+            omega: p.omega,
+            radius: p.radius,
+        };
+        let mut out = crate::geometry_x86::Out {
+            open: &mut g.open,
+            nx: &mut g.nx,
+            ny: &mut g.ny,
+            delta: &mut g.delta,
+            vt: &mut g.vt,
+            vn: &mut g.vn,
+            li: &mut g.li,
+            lj: &mut g.lj,
+            a_min: &mut g.a_min,
+        };
+        // SAFETY: the CPU has AVX2 (tested just above, a cached flag)
+        return unsafe {
+            crate::geometry_x86::geometry(&discs, ci, cj, bonded, rotation, &mut out)
+        };
+    }
+    let _ = (vector, p, rotation, ci, cj, bonded, g);
+    (0, false)
 }
 
 /// Pairs per tile of the contact pass.

@@ -10,6 +10,8 @@ pub mod analysis;
 pub mod calibrate;
 pub mod contact;
 pub mod engine;
+#[cfg(target_arch = "x86_64")]
+mod geometry_x86;
 pub mod neighbors;
 pub mod params;
 pub mod particles;

@@ -13,24 +13,45 @@ fn bits(v: &[f64]) -> Vec<u64> {
 /// pairs crossing between them), loaded hard enough to break bonds, stepped on
 /// `threads` threads.
 fn loaded_lattice(threads: usize) -> Engine {
+    loaded_lattice_with(threads, true, true)
+}
+
+/// [`loaded_lattice`] with or without rotation and the vector geometry.
+fn loaded_lattice_with(threads: usize, rotation: bool, vector: bool) -> Engine {
     let mut p = Params::default();
     p.sample.kind = SampleKind::Triangular;
     p.sample.columns = 100;
     p.sample.rows = 130;
     p.contact.dcrit_ratio = 2e-5;
     p.contact.kt_ratio = 0.3;
-    p.contact.rotation = true;
+    p.contact.rotation = rotation;
     p.time.dt_factor = 0.2;
-    let discs = rockdem::sample::triangular(&p);
+    let mut discs = rockdem::sample::triangular(&p);
+    // radii a little unequal (within the bond length), so that the two discs'
+    // distances to the contact point differ
+    for (q, d) in discs.iter_mut().enumerate() {
+        d.r *= 1.0 - 5e-6 * (q % 3) as f64;
+    }
     let mut e = Engine::new(
         Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
         rockdem::sample::test_config(&p),
     );
+    e.vector_geometry &= vector;
     assert!(
         e.particles.len() >= 3 * rockdem::neighbors::MIN_BLOCK,
         "exercise the parallel path with several blocks"
     );
     e.bond_all();
+    // a deterministic field of velocities and spins, so that every term of the
+    // relative velocity at the contacts matters
+    for q in 0..e.particles.len() {
+        let (x, y) = (e.particles.x[q], e.particles.y[q]);
+        e.particles.vx[q] = 1e-2 * (y * 0.013).sin();
+        e.particles.vy[q] = 1e-2 * (x * 0.021).cos();
+        if rotation {
+            e.particles.omega[q] = 1e-3 * (x * 0.017 + y * 0.011).sin();
+        }
+    }
     let (_, top) = e.particles.y_extent();
     e.set_wall(WallId::Bottom, 0.0);
     e.set_wall(WallId::Top, top);
@@ -43,10 +64,8 @@ fn loaded_lattice(threads: usize) -> Engine {
     e
 }
 
-#[test]
-fn one_and_two_threads_give_the_same_bits() {
-    let a = loaded_lattice(1);
-    let b = loaded_lattice(2);
+/// Every state and figure of the two runs, bit for bit.
+fn assert_same_bits(a: &Engine, b: &Engine) {
     let (pa, pb) = (&a.particles, &b.particles);
     assert_eq!(bits(&pa.x), bits(&pb.x));
     assert_eq!(bits(&pa.y), bits(&pb.y));
@@ -62,6 +81,26 @@ fn one_and_two_threads_give_the_same_bits() {
         b.wall(WallId::Top).fy.to_bits()
     );
     assert_eq!(a.stats, b.stats);
+}
+
+#[test]
+fn one_and_two_threads_give_the_same_bits() {
+    assert_same_bits(&loaded_lattice(1), &loaded_lattice(2));
+}
+
+/// The geometry four pairs at a time (AVX2, where the CPU has it) does each
+/// lane's operations in the scalar order: the same bits, with and without
+/// rotation, through bonds that break and pairs that open and close.
+#[test]
+fn the_vector_geometry_gives_the_same_bits_as_the_scalar_loop() {
+    for rotation in [true, false] {
+        let scalar = loaded_lattice_with(1, rotation, false);
+        assert!(!scalar.vector_geometry);
+        let vector = loaded_lattice_with(1, rotation, true);
+        #[cfg(target_arch = "x86_64")]
+        assert_eq!(vector.vector_geometry, is_x86_feature_detected!("avx2"));
+        assert_same_bits(&scalar, &vector);
+    }
 }
 
 /// Newton's third law across blocks: with no wall and no gravity, the force on

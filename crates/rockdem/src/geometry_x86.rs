@@ -1,0 +1,152 @@
+//! The geometry pass of the contact law four pairs at a time, with AVX2.
+//!
+//! Each lane does exactly the scalar pass's operations in the scalar pass's
+//! order (IEEE additions, multiplications, divisions and square roots, no fused
+//! multiply-add), so the results are the same bits: only the instructions
+//! differ. The discs of four pairs are fetched with gathers.
+
+use std::arch::x86_64::*;
+
+/// The particle arrays the pass reads, all of one length `len`.
+pub(crate) struct Discs<'a> {
+    pub x: &'a [f64],
+    pub y: &'a [f64],
+    pub vx: &'a [f64],
+    pub vy: &'a [f64],
+    pub omega: &'a [f64],
+    pub radius: &'a [f64],
+}
+
+/// Where the pass writes the geometry of pair `t` of the tile (see `engine.rs`).
+pub(crate) struct Out<'a> {
+    pub open: &'a mut [bool],
+    pub nx: &'a mut [f64],
+    pub ny: &'a mut [f64],
+    pub delta: &'a mut [f64],
+    pub vt: &'a mut [f64],
+    pub vn: &'a mut [f64],
+    pub li: &'a mut [f64],
+    pub lj: &'a mut [f64],
+    pub a_min: &'a mut [f64],
+}
+
+/// True when this CPU runs [`geometry`].
+pub(crate) fn available() -> bool {
+    is_x86_feature_detected!("avx2")
+}
+
+/// The geometry of pairs `0..4 * (ci.len() / 4)` of a tile (at most `out`'s
+/// length); returns how many it did and whether an unbonded pair touches. The
+/// rest are left to the scalar pass.
+///
+/// # Panics
+/// If a pair's disc index is not below the particle arrays' length.
+///
+/// # Safety
+/// The CPU must have AVX2 ([`available`]).
+#[target_feature(enable = "avx2")]
+pub(crate) unsafe fn geometry(
+    p: &Discs,
+    ci: &[u32],
+    cj: &[u32],
+    bonded: &[bool],
+    rotation: bool,
+    out: &mut Out,
+) -> (usize, bool) {
+    let np = p.x.len();
+    assert!(
+        p.y.len() == np
+            && p.vx.len() == np
+            && p.vy.len() == np
+            && p.omega.len() == np
+            && p.radius.len() == np
+            && np <= i32::MAX as usize
+    );
+    let m = ci.len().min(cj.len()).min(bonded.len()).min(out.open.len()) / 4 * 4;
+    for a in [
+        &out.nx, &out.ny, &out.delta, &out.vt, &out.vn, &out.li, &out.lj, &out.a_min,
+    ] {
+        assert!(a.len() >= m);
+    }
+    let (px, py, pvx, pvy) = (p.x.as_ptr(), p.y.as_ptr(), p.vx.as_ptr(), p.vy.as_ptr());
+    let (pom, prad) = (p.omega.as_ptr(), p.radius.as_ptr());
+    // the largest valid index, for the unsigned range test of four indices
+    let last = _mm_set1_epi32(np.saturating_sub(1) as i32);
+    let half = _mm256_set1_pd(0.5);
+    let sign = _mm256_set1_pd(-0.0);
+    let zero = _mm256_setzero_si256();
+    let mut touched = 0;
+    let mut t = 0;
+    while t < m {
+        let vi = _mm_loadu_si128(ci.as_ptr().add(t) as *const __m128i);
+        let vj = _mm_loadu_si128(cj.as_ptr().add(t) as *const __m128i);
+        // every index at most np - 1 (unsigned): min(idx, last) == idx
+        let top = _mm_max_epu32(vi, vj);
+        let ok = _mm_cmpeq_epi32(_mm_min_epu32(top, last), top);
+        if np == 0 || _mm_movemask_epi8(ok) != 0xFFFF {
+            let k = (0..4)
+                .map(|q| t + q)
+                .find(|&k| ci[k] as usize >= np || cj[k] as usize >= np)
+                .unwrap_or(t);
+            panic!("pair ({}, {}) out of range", ci[k], cj[k]);
+        }
+        let xi = _mm256_i32gather_pd::<8>(px, vi);
+        let xj = _mm256_i32gather_pd::<8>(px, vj);
+        let yi = _mm256_i32gather_pd::<8>(py, vi);
+        let yj = _mm256_i32gather_pd::<8>(py, vj);
+        let ai = _mm256_i32gather_pd::<8>(prad, vi);
+        let aj = _mm256_i32gather_pd::<8>(prad, vj);
+        let dx = _mm256_sub_pd(xi, xj);
+        let dy = _mm256_sub_pd(yi, yj);
+        let d2 = _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy));
+        let sum = _mm256_add_pd(ai, aj);
+        let sum2 = _mm256_mul_pd(sum, sum);
+        // the four bond flags (bytes 0 or 1), widened to 64-bit lanes: all ones
+        // where unbonded
+        let flags = _mm_cvtsi32_si128((bonded.as_ptr().add(t) as *const i32).read_unaligned());
+        let unbonded = _mm256_castsi256_pd(_mm256_cmpeq_epi64(_mm256_cvtepu8_epi64(flags), zero));
+        let open = _mm256_and_pd(unbonded, _mm256_cmp_pd::<_CMP_GE_OQ>(d2, sum2));
+        let touch = _mm256_and_pd(unbonded, _mm256_cmp_pd::<_CMP_LT_OQ>(d2, sum2));
+        touched |= _mm256_movemask_pd(touch);
+        let open_bits = _mm256_movemask_pd(open);
+        for q in 0..4 {
+            out.open[t + q] = open_bits >> q & 1 != 0;
+        }
+        let d = _mm256_sqrt_pd(d2);
+        let nx = _mm256_div_pd(dx, d);
+        let ny = _mm256_div_pd(dy, d);
+        // (tx, ty) = (-ny, nx)
+        let tx = _mm256_xor_pd(ny, sign);
+        let delta = _mm256_sub_pd(sum, d);
+        let vxi = _mm256_i32gather_pd::<8>(pvx, vi);
+        let vxj = _mm256_i32gather_pd::<8>(pvx, vj);
+        let vyi = _mm256_i32gather_pd::<8>(pvy, vi);
+        let vyj = _mm256_i32gather_pd::<8>(pvy, vj);
+        let dvx = _mm256_sub_pd(vxi, vxj);
+        let dvy = _mm256_sub_pd(vyi, vyj);
+        let hd = _mm256_mul_pd(half, delta);
+        let li = _mm256_sub_pd(ai, hd);
+        let lj = _mm256_sub_pd(aj, hd);
+        let mut vt = _mm256_add_pd(_mm256_mul_pd(dvx, tx), _mm256_mul_pd(dvy, nx));
+        if rotation {
+            let oi = _mm256_i32gather_pd::<8>(pom, vi);
+            let oj = _mm256_i32gather_pd::<8>(pom, vj);
+            let spin = _mm256_add_pd(_mm256_mul_pd(li, oi), _mm256_mul_pd(lj, oj));
+            vt = _mm256_sub_pd(vt, spin);
+        }
+        let vn = _mm256_add_pd(_mm256_mul_pd(dvx, nx), _mm256_mul_pd(dvy, ny));
+        // f64::min(ai, aj) is aj unless ai < aj; so is minpd(ai, aj) (radii are
+        // never NaN)
+        let a_min = _mm256_min_pd(ai, aj);
+        _mm256_storeu_pd(out.nx.as_mut_ptr().add(t), nx);
+        _mm256_storeu_pd(out.ny.as_mut_ptr().add(t), ny);
+        _mm256_storeu_pd(out.delta.as_mut_ptr().add(t), delta);
+        _mm256_storeu_pd(out.vt.as_mut_ptr().add(t), vt);
+        _mm256_storeu_pd(out.vn.as_mut_ptr().add(t), vn);
+        _mm256_storeu_pd(out.li.as_mut_ptr().add(t), li);
+        _mm256_storeu_pd(out.lj.as_mut_ptr().add(t), lj);
+        _mm256_storeu_pd(out.a_min.as_mut_ptr().add(t), a_min);
+        t += 4;
+    }
+    (m, touched != 0)
+}
