@@ -769,6 +769,8 @@ fn contact_block<const MEASURE: bool>(
         out.torque.fill(0.0);
     }
     let mut sums = ContactSums::default();
+    // one scratch tile for the block, not one per chunk (its zeroing is 9 KB)
+    let mut g = Geometry::default();
     let m = b.i.len();
     let mut k0 = 0;
     // chunks aligned on the table's pair index, as the sums were before blocks
@@ -787,6 +789,7 @@ fn contact_block<const MEASURE: bool>(
             &mut b.fy[k0..k1],
             &mut b.broke[k0..k1],
             &mut out,
+            &mut g,
         );
         sums.add(&s);
         k0 = k1;
@@ -845,6 +848,7 @@ fn contact_chunk<const MEASURE: bool>(
     fy: &mut [f64],
     broke: &mut [u8],
     out: &mut Accumulator,
+    g: &mut Geometry,
 ) -> ContactSums {
     let law = &cfg.law;
     let dt = cfg.dt;
@@ -862,7 +866,6 @@ fn contact_chunk<const MEASURE: bool>(
     let first = out.first_disc;
     let nb = out.fx.len();
     let (sfx, sfy, stq) = (&mut out.fx[..nb], &mut out.fy[..nb], &mut out.torque[..nb]);
-    let mut g = Geometry::default();
     // a local, not a field of `s`: kept in a register through the loop
     let mut touched = false;
     let mut t0 = 0;
@@ -881,7 +884,7 @@ fn contact_chunk<const MEASURE: bool>(
             &ci[t0..t1],
             &cj[t0..t1],
             &bonded[t0..t1],
-            &mut g,
+            g,
         );
         touched |= touch;
         for (t, k) in (t0 + done..t1).enumerate().map(|(t, k)| (t + done, k)) {
