@@ -103,29 +103,36 @@ fn the_vector_geometry_gives_the_same_bits_as_the_scalar_loop() {
     }
 }
 
-/// Newton's third law across blocks: with no wall and no gravity, the force on
-/// every disc is the sum of its pair forces, +f as a pair's i and -f as its j,
-/// whether the pair lies inside one block or crosses into another.
-#[test]
-fn every_disc_feels_the_sum_of_its_pair_forces_across_blocks() {
+/// A bonded lattice of 128 columns over `blocks` blocks of discs, without
+/// gravity, set moving by a deterministic velocity field that strains it;
+/// `tweak` changes its parameters first.
+fn strained_lattice(blocks: usize, tweak: impl FnOnce(&mut Params)) -> Engine {
     let mut p = Params::default();
     p.sample.kind = SampleKind::Triangular;
     p.sample.columns = 128;
-    p.sample.rows = 2 * rockdem::neighbors::MIN_BLOCK / 128 + 20;
+    p.sample.rows = blocks * rockdem::neighbors::MIN_BLOCK / 128 + 20;
     p.gravity.g = 0.0;
-    p.contact.rotation = true;
+    tweak(&mut p);
     let discs = rockdem::sample::triangular(&p);
     let mut e = Engine::new(
         Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
         rockdem::sample::test_config(&p),
     );
     e.bond_all();
-    // a deterministic velocity field that strains and spins the lattice
     for q in 0..e.particles.len() {
         let (x, y) = (e.particles.x[q], e.particles.y[q]);
         e.particles.vx[q] = 1e-3 * (y * 0.013).sin();
         e.particles.vy[q] = 1e-3 * (x * 0.021).cos();
     }
+    e
+}
+
+/// Newton's third law across blocks: with no wall and no gravity, the force on
+/// every disc is the sum of its pair forces, +f as a pair's i and -f as its j,
+/// whether the pair lies inside one block or crosses into another.
+#[test]
+fn every_disc_feels_the_sum_of_its_pair_forces_across_blocks() {
+    let mut e = strained_lattice(2, |p| p.contact.rotation = true);
     e.run(20);
     e.step();
     let (pp, c) = (&e.particles, &e.contacts);
@@ -182,24 +189,10 @@ fn two_runs_with_the_same_seed_are_bit_identical() {
 /// advanced twice or not at all would show here.
 #[test]
 fn a_step_follows_from_the_state_before_it_in_every_block() {
-    let mut p = Params::default();
-    p.sample.kind = SampleKind::Triangular;
-    p.sample.columns = 128;
-    p.sample.rows = 3 * rockdem::neighbors::MIN_BLOCK / 128 + 20;
-    p.gravity.g = 0.0;
-    p.damping.model = rockdem::params::DampingModel::None;
-    p.contact.kt_ratio = 0.4;
-    let discs = rockdem::sample::triangular(&p);
-    let mut e = Engine::new(
-        Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
-        rockdem::sample::test_config(&p),
-    );
-    e.bond_all();
-    for q in 0..e.particles.len() {
-        let (x, y) = (e.particles.x[q], e.particles.y[q]);
-        e.particles.vx[q] = 1e-3 * (y * 0.013).sin();
-        e.particles.vy[q] = 1e-3 * (x * 0.021).cos();
-    }
+    let mut e = strained_lattice(3, |p| {
+        p.damping.model = rockdem::params::DampingModel::None;
+        p.contact.kt_ratio = 0.4;
+    });
     e.run(10);
     assert!(
         !e.contacts.cross_fx.is_empty() && e.contacts.block_pairs.len() > 3,
