@@ -9,7 +9,10 @@ use std::time::Instant;
 
 /// Prepares a sample from `params` and returns it ready for loading.
 fn sample(params: &Params) -> Result<Sample, Failure> {
-    let (discs, steps) = packing_discs(params, &mut Silent)?;
+    let (discs, steps) = match crate::packings::shipped(params) {
+        Some((discs, steps, _)) => (discs, steps),
+        None => packing_discs(params, &mut Silent)?,
+    };
     Ok(prepare(params, discs, steps, &mut Silent)?)
 }
 
@@ -76,21 +79,20 @@ fn peak_resident_bytes() -> Option<u64> {
 
 /// Wall times of the whole default `rockdem ucs` (this executable, a fresh
 /// process each, output into a scratch directory that is removed afterwards), s:
-/// first with an empty packing cache (the deposit is made and kept), then again
-/// with the packing kept by the first.
+/// first as on a new machine, with an empty packing cache (the default packing is
+/// the one rockdem ships), then with `--packing-cache off`, which deposits it.
 fn time_default_ucs() -> Result<(f64, f64), Failure> {
     let exe = std::env::current_exe()
         .map_err(|e| failed(format!("cannot find this program's executable: {e}")))?;
     let dir = std::env::temp_dir().join(format!("rockdem-bench-ucs-{}", std::process::id()));
     let out = dir.join("out");
-    let cache = dir.join("packings");
-    let once = || {
+    let once = |cache: &std::ffi::OsStr| {
         let started = Instant::now();
         let status = std::process::Command::new(&exe)
             .args(["ucs", "--out"])
             .arg(&out)
             .arg("--packing-cache")
-            .arg(&cache)
+            .arg(cache)
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::null())
             .status();
@@ -101,7 +103,8 @@ fn time_default_ucs() -> Result<(f64, f64), Failure> {
             Err(e) => Err(failed(format!("cannot start `rockdem ucs`: {e}"))),
         }
     };
-    let r = once().and_then(|cold| Ok((cold, once()?)));
+    let empty_cache = dir.join("packings");
+    let r = once(empty_cache.as_os_str()).and_then(|first| Ok((first, once("off".as_ref())?)));
     let _ = std::fs::remove_dir_all(&dir);
     r
 }
@@ -112,8 +115,8 @@ pub struct BenchArgs {
     pub threads: Option<usize>,
     pub large: usize,
     pub steps: u64,
-    /// Also time the whole default `rockdem ucs`, without and with its packing
-    /// kept (about a minute).
+    /// Also time the whole default `rockdem ucs`, as on a new machine and with
+    /// its deposit made (about 45 s).
     pub ucs: bool,
 }
 
@@ -148,7 +151,7 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         }
     };
     let p4k = Params::default();
-    say("preparing the default 4000-disc sample (deposition, bonding, release) ...");
+    say("preparing the default 4000-disc sample (its shipped packing, bonding, release) ...");
     let mut s4k = sample(&p4k)?;
     // seven runs of 0.3 s each: bursts of the host's load fall into a few of them
     let runs_4k = time_loading(&mut s4k, &p4k, 1, steps, 7)?;
@@ -183,7 +186,7 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         "threads": all,
         "steps": steps,
         "ucs_default_wall_s": ucs_wall.map(|w| w.0),
-        "ucs_default_cached_packing_wall_s": ucs_wall.map(|w| w.1),
+        "ucs_default_deposit_wall_s": ucs_wall.map(|w| w.1),
         "version": rockdem::VERSION,
     });
     out[format!("ns_per_particle_step_{tag}_1t")] = ns_large_1.into();
@@ -206,9 +209,9 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         if let Some(b) = bytes_per_particle {
             println!("  peak resident memory                      {b:8.1} bytes / particle");
         }
-        if let Some((cold, warm)) = ucs_wall {
-            println!("  default `rockdem ucs`, whole              {cold:8.1} s");
-            println!("  the same, its packing kept from the first {warm:8.1} s");
+        if let Some((first, deposit)) = ucs_wall {
+            println!("  default `rockdem ucs`, whole              {first:8.1} s");
+            println!("  the same, depositing its packing          {deposit:8.1} s");
         }
     }
     Ok(())

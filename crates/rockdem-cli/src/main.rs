@@ -81,9 +81,10 @@ enum Command {
         out: PathBuf,
         #[command(flatten)]
         pictures: PictureArgs,
-        /// Where settled packings are kept and reused (`off`: deposit every time);
-        /// default $ROCKDEM_PACKING_CACHE, else ~/.cache/rockdem/packings. A kept
-        /// packing gives the same results, bit for bit, in a quarter of the time
+        /// Where settled packings are kept and reused (`off`: deposit every time,
+        /// even the default packing rockdem ships); default $ROCKDEM_PACKING_CACHE,
+        /// else ~/.cache/rockdem/packings. A kept packing gives the same results,
+        /// bit for bit, in a quarter of the time
         #[arg(long, value_name = "DIR|off")]
         packing_cache: Option<String>,
     },
@@ -131,7 +132,8 @@ enum Command {
         /// Loading steps measured per case (a quarter of them for the large case)
         #[arg(long, default_value_t = 2000)]
         steps: u64,
-        /// Skip timing the whole default `rockdem ucs` (about a minute)
+        /// Skip timing the whole default `rockdem ucs` (as on a new machine, then
+        /// depositing its packing: about 45 s)
         #[arg(long)]
         no_ucs: bool,
     },

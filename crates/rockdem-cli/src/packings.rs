@@ -42,9 +42,7 @@ fn file(dir: &Path, fp: &str) -> PathBuf {
 /// cannot be read, is corrupt, or was made from another configuration is an error
 /// naming the file.
 pub fn load(dir: &Path, p: &Params) -> Result<Option<(Vec<Disc>, u64)>, Failure> {
-    let pp = packing_params(p);
-    let fp = fingerprint(&pp);
-    let path = file(dir, &fp);
+    let path = path(dir, p);
     let text = match fs::read_to_string(&path) {
         Ok(text) => text,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
@@ -55,28 +53,61 @@ pub fn load(dir: &Path, p: &Params) -> Result<Option<(Vec<Disc>, u64)>, Failure>
             )))
         }
     };
-    let f: PackingFile = toml::from_str(&text).map_err(|e| {
+    parse(&text, p).map(Some).map_err(|why| {
         Failure::bad_input(format!(
-            "cached packing {} is corrupt ({}); delete it to make it anew",
-            path.display(),
-            crate::study::one_line(e.message())
+            "cached packing {} {why}; delete it to make it anew",
+            path.display()
         ))
-    })?;
+    })
+}
+
+/// The discs and deposition steps of a packing file's `text`, checked to be whole
+/// and made from the packing parameters of `p`; the error says what is wrong.
+fn parse(text: &str, p: &Params) -> Result<(Vec<Disc>, u64), String> {
+    let pp = packing_params(p);
+    let f: PackingFile = toml::from_str(text)
+        .map_err(|e| format!("is corrupt ({})", crate::study::one_line(e.message())))?;
     if f.discs.len() != f.disc_count {
-        return Err(Failure::bad_input(format!(
-            "cached packing {} is corrupt (it holds {} of its {} discs); delete it to make it anew",
-            path.display(),
+        return Err(format!(
+            "is corrupt (it holds {} of its {} discs)",
             f.discs.len(),
             f.disc_count
-        )));
+        ));
     }
-    if f.params != pp || f.fingerprint != fp {
-        return Err(Failure::bad_input(format!(
-            "cached packing {} was made from another configuration; delete it to make it anew",
-            path.display()
-        )));
+    if f.params != pp || f.fingerprint != fingerprint(&pp) {
+        return Err("was made from another configuration".into());
     }
-    Ok(Some((f.discs, f.deposition_steps)))
+    Ok((f.discs, f.deposition_steps))
+}
+
+/// Packings that ship inside rockdem, by fingerprint: the deposit of the default
+/// configuration (the paper's Table 1, seed 1), so that the first `rockdem ucs`
+/// on a new machine does not spend 270 680 of its 352 480 steps depositing it.
+/// Each file is what [`store`] wrote after depositing it, and the test
+/// `the_shipped_packing_is_the_deposit_of_its_configuration` deposits it again and
+/// requires the same bits; a change to the deposit fails that test until the file
+/// is made anew (docs/performance.md says how).
+const SHIPPED: &[(&str, &str)] = &[(
+    DEFAULT_FINGERPRINT,
+    include_str!("../packings/a4d6862895a514b5.toml"),
+)];
+
+/// The fingerprint of the default configuration's packing.
+const DEFAULT_FINGERPRINT: &str = "a4d6862895a514b5";
+
+/// The packing of `p` (discs, deposition steps and fingerprint) if rockdem ships
+/// it (see [`SHIPPED`]).
+pub fn shipped(p: &Params) -> Option<(Vec<Disc>, u64, &'static str)> {
+    let fp = fingerprint(&packing_params(p));
+    let &(fp, text) = SHIPPED.iter().find(|(f, _)| *f == fp)?;
+    match parse(text, p) {
+        Ok((discs, steps)) => Some((discs, steps, fp)),
+        Err(why) => {
+            // a build whose shipped file went stale: depositing gives the right bits
+            eprintln!("rockdem: warning: the packing shipped as {fp} {why}; depositing it");
+            None
+        }
+    }
 }
 
 /// Keeps the packing of `p` in `dir` (written atomically; `dir` must exist).
@@ -119,6 +150,8 @@ pub fn user_cache() -> Option<PathBuf> {
 pub enum Source {
     /// Loaded from this file.
     Cached(PathBuf),
+    /// Shipped inside rockdem ([`shipped`]), with this fingerprint.
+    Shipped(&'static str),
     /// Deposited now (and kept in this file, if it could be written).
     Made(Option<PathBuf>),
     /// A triangular lattice: built, not deposited, so nothing to keep.
@@ -130,6 +163,9 @@ impl Source {
     pub fn describe(&self) -> String {
         match self {
             Source::Cached(f) => format!("from the cache {}", f.display()),
+            Source::Shipped(fp) => {
+                format!("shipped with rockdem ({fp}, the same bits as depositing it)")
+            }
             Source::Made(Some(f)) => format!("deposited, kept in {}", f.display()),
             Source::Made(None) => "deposited (not cached)".into(),
             Source::Lattice => "triangular lattice (built, not deposited)".into(),
@@ -138,7 +174,8 @@ impl Source {
 }
 
 /// The packing of `p` through the user cache `cache`: loaded when it is there,
-/// else made (with `obs` seeing the deposit) and kept. The cache is a convenience,
+/// else taken from the packings rockdem ships, else made (with `obs` seeing the
+/// deposit) and kept. Without a cache (`off`) it is always made. The cache is a convenience,
 /// never a reason to fail: a damaged file or an unwritable directory is a warning
 /// on stderr, and the packing is made anew.
 pub fn through_cache(
@@ -155,6 +192,9 @@ pub fn through_cache(
             Ok(Some((discs, steps))) => return Ok((discs, steps, Source::Cached(path(dir, p)))),
             Ok(None) => {}
             Err(f) => eprintln!("rockdem: warning: {}; making the packing anew", f.message),
+        }
+        if let Some((discs, steps, fp)) = shipped(p) {
+            return Ok((discs, steps, Source::Shipped(fp)));
         }
     }
     let (discs, steps) = rockdem::sample::packing_discs(p, obs)?;
@@ -174,4 +214,63 @@ pub fn through_cache(
         }
     });
     Ok((discs, steps, Source::Made(kept)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The shipped packing is what depositing its configuration gives now, bit for
+    /// bit, and the default configuration finds it. A change to the deposit (or to
+    /// what a packing depends on) fails here until the file is made anew.
+    #[test]
+    fn the_shipped_packing_is_the_deposit_of_its_configuration() {
+        let p = Params::default();
+        assert_eq!(fingerprint(&packing_params(&p)), DEFAULT_FINGERPRINT);
+        let (shipped_discs, shipped_steps, fp) =
+            shipped(&p).expect("the default configuration's packing is shipped");
+        assert_eq!(fp, DEFAULT_FINGERPRINT);
+        let (discs, steps) =
+            rockdem::sample::packing_discs(&p, &mut rockdem::run::Silent).expect("deposits");
+        assert_eq!(shipped_steps, steps, "deposition steps");
+        assert_eq!(shipped_discs.len(), discs.len());
+        for (q, (a, b)) in shipped_discs.iter().zip(&discs).enumerate() {
+            let bits = |d: &Disc| [d.x.to_bits(), d.y.to_bits(), d.r.to_bits()];
+            assert_eq!(bits(a), bits(b), "disc {q}: shipped {a:?}, deposited {b:?}");
+        }
+    }
+
+    /// Only the configuration a shipped file was made from finds it: another seed,
+    /// or another stiffness, deposits its own.
+    #[test]
+    fn other_configurations_do_not_take_the_shipped_packing() {
+        let mut p = Params::default();
+        p.sample.seed = 2;
+        assert!(shipped(&p).is_none());
+        let mut p = Params::default();
+        p.contact.kn_compression *= 2.0;
+        assert!(shipped(&p).is_none());
+        // what acts only after the deposit does not matter
+        let mut p = Params::default();
+        p.contact.mu = 0.5;
+        p.contact.dcrit_ratio = 0.05;
+        assert!(shipped(&p).is_some());
+    }
+
+    /// A damaged or foreign file is refused with the reason, never taken.
+    #[test]
+    fn a_packing_file_is_checked_before_it_is_used() {
+        let p = Params::default();
+        let (_, text) = SHIPPED[0];
+        assert!(parse(text, &p).is_ok());
+        let cut = &text[..text.len() / 2];
+        let why = parse(cut, &p).unwrap_err();
+        assert!(why.contains("corrupt"), "{why}");
+        let mut q = Params::default();
+        q.sample.seed = 7;
+        assert_eq!(
+            parse(text, &q).unwrap_err(),
+            "was made from another configuration"
+        );
+    }
 }

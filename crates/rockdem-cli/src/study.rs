@@ -158,15 +158,19 @@ pub fn open_dir(dir: &Path, spec: &StudySpec) -> Result<(), Failure> {
     }
 }
 
-/// The packing of `p`, from the study's `packings/` or made now (and kept there).
-/// A kept packing whose recorded configuration does not match is an error, never
-/// silently used.
+/// The packing of `p`, from the study's `packings/`, else the one rockdem ships
+/// for it or made now (and kept there either way, so the study directory holds
+/// every input of its runs). A kept packing whose recorded configuration does not
+/// match is an error, never silently used.
 pub fn packing(dir: &Path, p: &Params) -> Result<(Vec<Disc>, u64), Failure> {
     if let Some(cached) = cached_packing(dir, p)? {
         return Ok(cached);
     }
     let pp = packing_params(p);
-    let (discs, steps) = rockdem::sample::packing_discs(&pp, &mut crate::interrupt::Stop)?;
+    let (discs, steps) = match crate::packings::shipped(&pp) {
+        Some((discs, steps, _)) => (discs, steps),
+        None => rockdem::sample::packing_discs(&pp, &mut crate::interrupt::Stop)?,
+    };
     crate::packings::store(&dir.join("packings"), &pp, &discs, steps)?;
     Ok((discs, steps))
 }

@@ -949,6 +949,37 @@ fn a_kept_packing_gives_the_same_results_and_a_damaged_one_is_made_anew() {
     );
 }
 
+/// The default sample needs no deposit on a new machine: it starts from the
+/// packing rockdem ships (a unit test in packings.rs deposits it again and
+/// requires the same bits), says so, and leaves the cache empty. The test is
+/// stopped at 0.05 % strain; the loading does not enter the packing.
+#[test]
+fn the_default_sample_starts_from_the_shipped_packing() {
+    let tmp = tempdir();
+    let cache = tmp.path().join("cache");
+    let out_dir = tmp.path().join("out");
+    let args = [
+        "ucs",
+        "--packing-cache",
+        path_str(&cache),
+        "--set",
+        "loading.max_strain=0.0005",
+        "--out",
+        path_str(&out_dir),
+    ];
+    let out = run(tmp.path(), &args);
+    assert_eq!(out.status.code(), Some(0), "{}", describe(&args, &out));
+    let s: serde_json::Value =
+        serde_json::from_str(&fs::read_to_string(out_dir.join("summary.json")).unwrap()).unwrap();
+    let source = s["packing_source"].as_str().unwrap();
+    assert!(source.starts_with("shipped with rockdem"), "{source}");
+    assert!(text(&out.stdout).contains("packing     shipped with rockdem"));
+    assert!(
+        !cache.exists(),
+        "a shipped packing is not copied to the cache"
+    );
+}
+
 #[test]
 fn bench_rejects_settings_it_cannot_time_before_any_work() {
     let tmp = tempdir();
