@@ -250,7 +250,7 @@ pub fn render_command(dir: &Path, at_strain: &str, field: &str) -> Result<(), Fa
     };
     let png = sample::draw(&set, snap, &pic)?;
     let name = format!("render_strain_{label}_{}.png", field.name());
-    write_atomically(&dir.join(&name), &png)?;
+    crate::study::write_atomic(&dir.join(&name), &png)?;
     println!(
         "rendered {} at strain {:.4} % (stored state of record {}, the nearest to --at-strain {at_strain}) into {}",
         field.name(),
@@ -261,17 +261,3 @@ pub fn render_command(dir: &Path, at_strain: &str, field: &str) -> Result<(), Fa
     Ok(())
 }
 
-/// Writes `path` through a temporary file beside it, so it is never half-written.
-fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), Failure> {
-    let name = path.file_name().unwrap_or_default().to_string_lossy();
-    let tmp = path.with_file_name(format!(".{name}.partial-{}", std::process::id()));
-    let fail = |e: std::io::Error| Failure {
-        code: 1,
-        message: format!("cannot write {}: {e}", path.display()),
-    };
-    fs::write(&tmp, bytes).map_err(fail)?;
-    fs::rename(&tmp, path).map_err(|e| {
-        let _ = fs::remove_file(&tmp);
-        fail(e)
-    })
-}
