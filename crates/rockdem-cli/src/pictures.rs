@@ -260,4 +260,3 @@ pub fn render_command(dir: &Path, at_strain: &str, field: &str) -> Result<(), Fa
     );
     Ok(())
 }
-
