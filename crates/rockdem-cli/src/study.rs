@@ -486,37 +486,69 @@ pub fn run_cases(
         // Siblings that differ in mu only run one after another on one thread:
         // each continues from the branch of the group's first run.
         groups.par_iter().try_for_each(|group| {
-            let mut branch: Option<Branch> = None;
-            for (k, c) in group.iter().enumerate() {
-                running.fetch_add(1, Ordering::SeqCst);
-                bar.set_message(format!("{} running", running.load(Ordering::SeqCst)));
-                let keep = branch.is_none() && k + 1 < group.len();
-                let r = match run_in_group(dir, c, visuals, branch.as_ref(), keep) {
-                    Ok(b) => {
-                        if b.is_some() {
-                            branch = b;
-                        }
-                        Ok(())
-                    }
-                    Err(f) => Err(Failure {
-                        code: f.code,
-                        message: format!("case {}: {}", c.id, f.message),
-                    }),
-                };
-                let r = if record_failures {
-                    keep_going(dir, c, r)
+            let each = |starting: bool| {
+                if starting {
+                    running.fetch_add(1, Ordering::SeqCst);
+                    bar.set_message(format!("{} running", running.load(Ordering::SeqCst)));
                 } else {
-                    r
-                };
-                running.fetch_sub(1, Ordering::SeqCst);
-                bar.inc(1);
-                r?;
-            }
-            Ok(())
+                    running.fetch_sub(1, Ordering::SeqCst);
+                    bar.inc(1);
+                }
+            };
+            run_group(dir, group, visuals, record_failures, &each).map(|_| ())
         })
     });
     bar.finish();
     result
+}
+
+/// Runs the cases of one friction group ([`friction_groups`]) in order on this
+/// thread: the first unfinished one from its packing, keeping its branch, the
+/// others continuing from that branch. `each` is told before (`true`) and after
+/// (`false`) every case. With `record_failures`, a run that fails is recorded
+/// (`runs/<case>.failed.json`) and the group goes on; returns how many were.
+fn run_group(
+    dir: &Path,
+    group: &[&Case],
+    visuals: &Visuals,
+    record_failures: bool,
+    each: &dyn Fn(bool),
+) -> Result<usize, Failure> {
+    let mut branch: Option<Branch> = None;
+    let mut failed = 0;
+    for (k, c) in group.iter().enumerate() {
+        each(true);
+        let keep = branch.is_none() && k + 1 < group.len();
+        let r = match run_in_group(dir, c, visuals, branch.as_ref(), keep) {
+            Ok(b) => {
+                if b.is_some() {
+                    branch = b;
+                }
+                Ok(())
+            }
+            Err(f) => Err(Failure {
+                code: f.code,
+                message: format!("case {}: {}", c.id, f.message),
+            }),
+        };
+        if record_failures && matches!(&r, Err(f) if f.code == crate::EXIT_RUN_FAILED) {
+            failed += 1;
+        }
+        let r = if record_failures {
+            keep_going(dir, c, r)
+        } else {
+            r
+        };
+        each(false);
+        r?;
+    }
+    Ok(failed)
+}
+
+/// The friction groups of a study, in the order `study run-group --index`
+/// numbers them (the order of their first cases).
+fn study_groups(cases: &[Case]) -> Vec<Vec<&Case>> {
+    friction_groups(&cases.iter().collect::<Vec<_>>())
 }
 
 /// One finished run, as read back from its directory.
@@ -977,7 +1009,9 @@ pub fn load_dir(dir: &Path) -> Result<StudySpec, Failure> {
     })
 }
 
-/// `rockdem study plan`: the case list, one line per SLURM array index.
+/// `rockdem study plan`: the case list (DIR/cases.csv, one line per array index
+/// of `study slurm --per case`) and the friction groups (DIR/groups.csv, one line
+/// per array index of `study slurm --per group`).
 pub fn plan(dir: &Path, spec: &StudySpec) -> Result<usize, Failure> {
     open_dir(dir, spec)?;
     let keys: Vec<&str> = spec.vary.iter().map(|(k, _)| k.as_str()).collect();
@@ -1000,6 +1034,14 @@ pub fn plan(dir: &Path, spec: &StudySpec) -> Result<usize, Failure> {
         ));
     }
     write_atomic(&dir.join("cases.csv"), out.as_bytes())?;
+    // the array indices of `study slurm --per group`
+    let mut groups = provenance_line(spec);
+    groups.push_str("index,cases\n");
+    for (g, members) in study_groups(&cases).iter().enumerate() {
+        let ids: Vec<&str> = members.iter().map(|c| c.id.as_str()).collect();
+        groups.push_str(&format!("{g},{}\n", ids.join(";")));
+    }
+    write_atomic(&dir.join("groups.csv"), groups.as_bytes())?;
     Ok(cases.len())
 }
 
@@ -1027,18 +1069,66 @@ pub fn run_index(dir: &Path, index: usize) -> Result<String, Failure> {
     Ok(case.id.clone())
 }
 
+/// `rockdem study run-group DIR --index G`: the cases of friction group G, as a
+/// SLURM array task of `study slurm --per group` runs them: one after another,
+/// the siblings continuing from the first one's friction-free state, exactly as
+/// the local study runs them. A run that fails is recorded and the others go on;
+/// the task then fails (exit 3) so that the scheduler shows it. Returns the
+/// group's case ids.
+pub fn run_group_index(dir: &Path, index: usize) -> Result<Vec<String>, Failure> {
+    let spec = load_dir(dir)?;
+    let cases = spec.cases();
+    let groups = study_groups(&cases);
+    let group = groups.get(index).ok_or_else(|| {
+        Failure::bad_input(format!(
+            "--index = {index}: must be below the number of groups, {} (DIR/groups.csv)",
+            groups.len()
+        ))
+    })?;
+    let ids: Vec<String> = group.iter().map(|c| c.id.clone()).collect();
+    let failed = run_group(dir, group, &Visuals::default(), true, &|_| {})?;
+    if failed > 0 {
+        return Err(Failure {
+            code: crate::EXIT_RUN_FAILED,
+            message: format!(
+                "group {index}: {failed} of its runs ({}) failed; the diagnosis of each is in {}/runs/<case>.failed.json",
+                ids.join(", "),
+                dir.display()
+            ),
+        });
+    }
+    Ok(ids)
+}
+
+/// What one task of the SLURM array runs.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum TaskUnit {
+    /// One friction group (`study run-group`): the cases that differ in mu only,
+    /// sharing their friction-free part as the local study does.
+    #[default]
+    Group,
+    /// One case (`study run-case`): the most tasks, no sharing.
+    Case,
+}
+
 /// Options of the generated sbatch script.
 pub struct SlurmOptions {
+    pub per: TaskUnit,
     pub partition: Option<String>,
     pub time: String,
     pub cpus_per_task: usize,
     pub max_parallel: Option<usize>,
 }
 
-/// `rockdem study slurm`: writes DIR/study.sbatch, an array job with one task per case.
+/// `rockdem study slurm`: writes DIR/study.sbatch, an array job with one task per
+/// friction group (default) or per case.
 pub fn slurm_script(dir: &Path, opts: &SlurmOptions) -> Result<PathBuf, Failure> {
     let spec = load_dir(dir)?;
-    let n = spec.cases().len();
+    let cases = spec.cases();
+    let (n, command) = match opts.per {
+        TaskUnit::Group => (study_groups(&cases).len(), "run-group"),
+        TaskUnit::Case => (cases.len(), "run-case"),
+    };
     let exe = std::env::current_exe()
         .map_err(|e| Failure::bad_input(format!("cannot locate the rockdem executable: {e}")))?;
     let dir_abs = fs::canonicalize(dir).map_err(|e| io(dir, e))?;
@@ -1065,7 +1155,7 @@ pub fn slurm_script(dir: &Path, opts: &SlurmOptions) -> Result<PathBuf, Failure>
     ));
     s.push_str("set -euo pipefail\n");
     s.push_str(&format!(
-        "exec {} study run-case {} --index \"$SLURM_ARRAY_TASK_ID\" --threads {}\n",
+        "exec {} study {command} {} --index \"$SLURM_ARRAY_TASK_ID\" --threads {}\n",
         exe.display(),
         dir_abs.display(),
         opts.cpus_per_task
@@ -1128,7 +1218,7 @@ enum Action {
         #[command(flatten)]
         spec: SpecArgs,
     },
-    /// Run one case of a planned study (a SLURM array task)
+    /// Run one case of a planned study (a SLURM array task of `slurm --per case`)
     RunCase {
         dir: PathBuf,
         #[arg(long)]
@@ -1136,9 +1226,23 @@ enum Action {
         #[arg(long)]
         threads: Option<usize>,
     },
-    /// Write an sbatch --array script whose tasks call run-case
+    /// Run one friction group of a planned study, its cases sharing their
+    /// friction-free part (a SLURM array task of `slurm --per group`)
+    RunGroup {
+        dir: PathBuf,
+        /// The group's line in DIR/groups.csv
+        #[arg(long)]
+        index: usize,
+        #[arg(long)]
+        threads: Option<usize>,
+    },
+    /// Write an sbatch --array script whose tasks call run-group (or run-case)
     Slurm {
         dir: PathBuf,
+        /// One task per friction group (the cases that differ in mu only, which
+        /// share their steps until friction matters) or per case
+        #[arg(long, value_enum, default_value_t = TaskUnit::Group)]
+        per: TaskUnit,
         #[arg(long)]
         partition: Option<String>,
         #[arg(long, default_value = "02:00:00")]
@@ -1279,10 +1383,13 @@ pub fn main(args: StudyArgs) -> Result<(), Failure> {
         Some(Action::Plan { dir, spec }) => {
             let spec = resolve(&spec)?;
             let n = plan(&dir, &spec)?;
+            let groups = study_groups(&spec.cases()).len();
             println!(
-                "{n} cases in {}/cases.csv (array indices 0-{})",
+                "{n} cases in {}/cases.csv (array indices 0-{}), {groups} friction groups in {}/groups.csv (array indices 0-{})",
                 dir.display(),
-                n - 1
+                n - 1,
+                dir.display(),
+                groups - 1
             );
             Ok(())
         }
@@ -1303,8 +1410,26 @@ pub fn main(args: StudyArgs) -> Result<(), Failure> {
             println!("case {index} ({id}) done");
             Ok(())
         }
+        Some(Action::RunGroup {
+            dir,
+            index,
+            threads,
+        }) => {
+            crate::init_threads(threads.or(Some(1)))?;
+            crate::interrupt::install();
+            let ids = run_group_index(&dir, index).map_err(|f| match f.code {
+                crate::EXIT_INTERRUPTED => crate::interrupt::failure(
+                    &format!("in group {index}"),
+                    "the case running was not stored; the group's finished cases and the other runs are kept",
+                ),
+                _ => f,
+            })?;
+            println!("group {index} ({}) done", ids.join(", "));
+            Ok(())
+        }
         Some(Action::Slurm {
             dir,
+            per,
             partition,
             time,
             cpus_per_task,
@@ -1318,6 +1443,7 @@ pub fn main(args: StudyArgs) -> Result<(), Failure> {
             let path = slurm_script(
                 &dir,
                 &SlurmOptions {
+                    per,
                     partition,
                     time,
                     cpus_per_task,

@@ -3,6 +3,7 @@
 mod common;
 use common::{results_without_wall, rockdem, text, EXIT_RUN_FAILED};
 use std::fs;
+use std::path::Path;
 use std::process::{Command, Stdio};
 
 #[test]
@@ -240,17 +241,76 @@ fn plan_run_case_and_slurm_script() {
     assert!(dir.join("runs/c001-r1/summary.json").is_file());
     let out = rockdem(&["study", "run-case", d, "--index", "99"]);
     assert_eq!(out.status.code(), Some(2));
+    // one task per friction group by default, per case when asked
+    let groups = fs::read_to_string(dir.join("groups.csv")).unwrap();
+    assert_eq!(groups.lines().filter(|l| !l.starts_with('#')).count(), 9);
+    assert!(groups.contains("\n0,c000-r0;c001-r0\n"), "{groups}");
     let out = rockdem(&["study", "slurm", d, "--max-parallel", "4"]);
     assert!(out.status.success(), "{}", text(&out.stderr));
     let script = fs::read_to_string(dir.join("study.sbatch")).unwrap();
-    assert!(script.contains("#SBATCH --array=0-15%4"));
+    assert!(script.contains("#SBATCH --array=0-7%4"), "{script}");
+    assert!(script.contains("study run-group") && script.contains("$SLURM_ARRAY_TASK_ID"));
+    let out = rockdem(&["study", "slurm", d, "--per", "case", "--max-parallel", "4"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let script = fs::read_to_string(dir.join("study.sbatch")).unwrap();
+    assert!(script.contains("#SBATCH --array=0-15%4"), "{script}");
     assert!(script.contains("study run-case") && script.contains("$SLURM_ARRAY_TASK_ID"));
+    let out = rockdem(&["study", "run-group", d, "--index", "8"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("--index = 8: must be below the number of groups, 8"),
+        "{}",
+        text(&out.stderr)
+    );
     let out = rockdem(&["study", "report", d]);
     assert!(
         text(&out.stdout).contains("1 runs aggregated, 15 missing"),
         "{}",
         text(&out.stdout)
     );
+}
+
+/// A SLURM task of `slurm --per group` runs a friction group with the sharing of
+/// the local study, and gets what its cases give run one by one from their
+/// packings (`run-case`): the same curves byte for byte and the same summaries
+/// but for the wall time and the branch record.
+#[test]
+fn a_group_task_gives_what_its_cases_give_one_by_one() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (grouped, single) = (tmp.path().join("g"), tmp.path().join("c"));
+    let (g, c) = (grouped.to_str().unwrap(), single.to_str().unwrap());
+    for d in [g, c] {
+        let out = rockdem(&["study", "plan", d, "--preset", "smoke"]);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+    }
+    // group 0 is c000-r0 and c001-r0, case indices 0 and 2 (realization fastest)
+    let out = rockdem(&["study", "run-group", g, "--index", "0"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("group 0 (c000-r0, c001-r0) done"));
+    for index in ["0", "2"] {
+        let out = rockdem(&["study", "run-case", c, "--index", index]);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+    }
+    let summary = |dir: &Path, case: &str| -> serde_json::Value {
+        let path = dir.join("runs").join(case).join("summary.json");
+        let mut v: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(path).unwrap()).unwrap();
+        let o = v.as_object_mut().unwrap();
+        o.remove("wall_seconds");
+        o.remove("branch");
+        v
+    };
+    for case in ["c000-r0", "c001-r0"] {
+        let curve = |dir: &Path| fs::read(dir.join("runs").join(case).join("curve.csv")).unwrap();
+        assert!(curve(&grouped) == curve(&single), "{case}: curves differ");
+        assert_eq!(summary(&grouped, case), summary(&single, case), "{case}");
+    }
+    // and the second continued from the first
+    let continued: serde_json::Value = serde_json::from_str(
+        &fs::read_to_string(grouped.join("runs/c001-r0/summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(continued["branch"]["from"], "c000-r0");
 }
 
 #[test]
@@ -337,6 +397,27 @@ fn a_run_that_fails_is_recorded_and_the_study_goes_on() {
     assert!(dir.join("runs/c000-r0/summary.json").is_file());
     let rows = results_without_wall(&dir);
     assert_eq!(rows.len(), 2, "header + the one run that worked");
+
+    // as a SLURM group task, the failing case is recorded the same way and the
+    // task fails with 3, naming the group's runs
+    let planned = tmp.path().join("planned");
+    let p = planned.to_str().unwrap();
+    let out = rockdem(&["study", "plan", p, "--config", spec.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let out = rockdem(&["study", "run-group", p, "--index", "1"]);
+    assert_eq!(
+        out.status.code(),
+        Some(EXIT_RUN_FAILED),
+        "{}",
+        text(&out.stderr)
+    );
+    assert!(
+        text(&out.stderr).contains("group 1: 1 of its runs (c001-r0) failed"),
+        "{}",
+        text(&out.stderr)
+    );
+    let task_record = fs::read_to_string(planned.join("runs/c001-r0.failed.json")).unwrap();
+    assert_eq!(task_record, record);
 
     // a damaged failure record is named before anything runs, and deleting it
     // as told reruns the case to the same record
