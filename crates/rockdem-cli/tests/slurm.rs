@@ -75,7 +75,10 @@ fn smoke_study_as_a_slurm_array_equals_the_local_study() {
         .env("SLURM_CONF", &conf));
     assert!(submitted.contains("Submitted batch job"), "{submitted}");
     let logs = fs::read_dir(dir.join("slurm")).unwrap().count();
-    assert_eq!(logs, 8, "one log per array task: one task per friction group");
+    assert_eq!(
+        logs, 8,
+        "one log per array task: one task per friction group"
+    );
     let report = sh(Command::new(exe).args(["study", "report", d]));
     assert!(report.contains("16 runs aggregated, 0 missing"), "{report}");
     drop(cluster);
