@@ -1254,6 +1254,25 @@ enum Action {
     },
 }
 
+/// One SLURM array task on `threads` threads (default 1), stopped cleanly by a
+/// signal: `task` names it ("case 3"), `kept` says what an interruption leaves,
+/// and `run` returns what it ran, for the line that ends it.
+fn array_task(
+    threads: Option<usize>,
+    task: &str,
+    kept: &str,
+    run: impl FnOnce() -> Result<String, Failure>,
+) -> Result<(), Failure> {
+    crate::init_threads(threads.or(Some(1)))?;
+    crate::interrupt::install();
+    let ran = run().map_err(|f| match f.code {
+        crate::EXIT_INTERRUPTED => crate::interrupt::failure(&format!("in {task}"), kept),
+        _ => f,
+    })?;
+    println!("{task} ({ran}) done");
+    Ok(())
+}
+
 fn resolve(spec: &SpecArgs) -> Result<StudySpec, Failure> {
     match (&spec.config, spec.preset) {
         (Some(path), _) => {
@@ -1397,36 +1416,22 @@ pub fn main(args: StudyArgs) -> Result<(), Failure> {
             dir,
             index,
             threads,
-        }) => {
-            crate::init_threads(threads.or(Some(1)))?;
-            crate::interrupt::install();
-            let id = run_index(&dir, index).map_err(|f| match f.code {
-                crate::EXIT_INTERRUPTED => crate::interrupt::failure(
-                    &format!("in case {index}"),
-                    "the case was not stored, the other runs are untouched",
-                ),
-                _ => f,
-            })?;
-            println!("case {index} ({id}) done");
-            Ok(())
-        }
+        }) => array_task(
+            threads,
+            &format!("case {index}"),
+            "the case was not stored, the other runs are untouched",
+            || run_index(&dir, index),
+        ),
         Some(Action::RunGroup {
             dir,
             index,
             threads,
-        }) => {
-            crate::init_threads(threads.or(Some(1)))?;
-            crate::interrupt::install();
-            let ids = run_group_index(&dir, index).map_err(|f| match f.code {
-                crate::EXIT_INTERRUPTED => crate::interrupt::failure(
-                    &format!("in group {index}"),
-                    "the case running was not stored; the group's finished cases and the other runs are kept",
-                ),
-                _ => f,
-            })?;
-            println!("group {index} ({}) done", ids.join(", "));
-            Ok(())
-        }
+        }) => array_task(
+            threads,
+            &format!("group {index}"),
+            "the case running was not stored; the group's finished cases and the other runs are kept",
+            || run_group_index(&dir, index).map(|ids| ids.join(", ")),
+        ),
         Some(Action::Slurm {
             dir,
             per,
