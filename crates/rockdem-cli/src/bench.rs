@@ -3,16 +3,13 @@
 use crate::Failure;
 use rockdem::params::Params;
 use rockdem::run::Silent;
-use rockdem::sample::{packing_discs, prepare, Sample};
+use rockdem::sample::{prepare, Sample};
 use rockdem::walls::WallId;
 use std::time::Instant;
 
 /// Prepares a sample from `params` and returns it ready for loading.
 fn sample(params: &Params) -> Result<Sample, Failure> {
-    let (discs, steps) = match crate::packings::shipped(params) {
-        Some((discs, steps, _)) => (discs, steps),
-        None => packing_discs(params, &mut Silent)?,
-    };
+    let (discs, steps) = crate::packings::shipped_or_deposited(params, &mut Silent)?;
     Ok(prepare(params, discs, steps, &mut Silent)?)
 }
 

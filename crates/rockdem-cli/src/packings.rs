@@ -110,6 +110,18 @@ pub fn shipped(p: &Params) -> Option<(Vec<Disc>, u64, &'static str)> {
     }
 }
 
+/// The packing of `p`: the shipped one if there is one, else deposited now (with
+/// `obs` seeing the deposit); the same bits either way.
+pub fn shipped_or_deposited(
+    p: &Params,
+    obs: &mut dyn rockdem::run::Observer,
+) -> Result<(Vec<Disc>, u64), rockdem::run::RunError> {
+    match shipped(p) {
+        Some((discs, steps, _)) => Ok((discs, steps)),
+        None => rockdem::sample::packing_discs(p, obs),
+    }
+}
+
 /// Keeps the packing of `p` in `dir` (written atomically; `dir` must exist).
 pub fn store(dir: &Path, p: &Params, discs: &[Disc], steps: u64) -> Result<(), Failure> {
     let pp = packing_params(p);

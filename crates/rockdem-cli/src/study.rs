@@ -167,10 +167,7 @@ pub fn packing(dir: &Path, p: &Params) -> Result<(Vec<Disc>, u64), Failure> {
         return Ok(cached);
     }
     let pp = packing_params(p);
-    let (discs, steps) = match crate::packings::shipped(&pp) {
-        Some((discs, steps, _)) => (discs, steps),
-        None => rockdem::sample::packing_discs(&pp, &mut crate::interrupt::Stop)?,
-    };
+    let (discs, steps) = crate::packings::shipped_or_deposited(&pp, &mut crate::interrupt::Stop)?;
     crate::packings::store(&dir.join("packings"), &pp, &discs, steps)?;
     Ok((discs, steps))
 }
@@ -248,16 +245,6 @@ fn failures(dir: &Path, cases: &[Case]) -> Result<Vec<(String, String)>, Failure
         }
     }
     Ok(out)
-}
-
-/// A run that failed on its own (exit code 3: unstable, not settled, empty
-/// sample) is recorded and the study goes on; anything else (a write error, an
-/// interruption) stops it.
-fn keep_going(dir: &Path, case: &Case, r: Result<(), Failure>) -> Result<(), Failure> {
-    match r {
-        Err(f) if f.code == crate::EXIT_RUN_FAILED => record_failure(dir, case, &f),
-        r => r,
-    }
 }
 
 /// Removes what a killed process left of this case: its staging directories
@@ -531,13 +518,15 @@ fn run_group(
                 message: format!("case {}: {}", c.id, f.message),
             }),
         };
-        if record_failures && matches!(&r, Err(f) if f.code == crate::EXIT_RUN_FAILED) {
-            failed += 1;
-        }
-        let r = if record_failures {
-            keep_going(dir, c, r)
-        } else {
-            r
+        // a run that failed on its own (exit 3: unstable, not settled, empty
+        // sample) is recorded and the group goes on; anything else (a write
+        // error, an interruption) stops it
+        let r = match r {
+            Err(f) if record_failures && f.code == crate::EXIT_RUN_FAILED => {
+                failed += 1;
+                record_failure(dir, c, &f)
+            }
+            r => r,
         };
         each(false);
         r?;

@@ -887,7 +887,8 @@ fn contact_chunk<const MEASURE: bool>(
             g,
         );
         touched |= touch;
-        for (t, k) in (t0 + done..t1).enumerate().map(|(t, k)| (t + done, k)) {
+        for k in t0 + done..t1 {
+            let t = k - t0;
             let (i, j) = (ci[k] as usize, cj[k] as usize);
             assert!(i < np && j < np, "pair ({i}, {j}) out of range");
             let dx = px[i] - px[j];
