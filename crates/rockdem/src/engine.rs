@@ -1,6 +1,7 @@
 //! One time step, in order (the engine list, as Yade writes it):
 //!
-//! 1. **Collider** — rebuild the pair table if a disc has moved half the skin.
+//! 1. **Collider** — rebuild the pair table if the two discs that moved most since the
+//!    last rebuild have moved the skin between them.
 //! 2. **Contact law** — for every pair, the paper's law ([`crate::contact::pair_force`]):
 //!    force and torques, bond state, breaks, added into the two discs' sums in pair
 //!    order (per block of discs, parallel over blocks; see [`crate::neighbors`]).
@@ -119,7 +120,7 @@ pub struct BreakEvent {
     pub j: u32,
 }
 
-/// Sums over one chunk of the contact pass.
+/// Sums over one block of the contact pass (its chunks carry them on in pair order).
 #[derive(Debug, Clone, Copy, Default)]
 struct ContactSums {
     breaks: u32,
@@ -133,7 +134,7 @@ struct ContactSums {
 }
 
 impl ContactSums {
-    /// Adds the sums of the next chunk.
+    /// Adds the sums of the next block.
     fn add(&mut self, s: &ContactSums) {
         self.touched |= s.touched;
         self.breaks += s.breaks;
@@ -148,7 +149,9 @@ impl ContactSums {
 struct ParticleSums {
     unbalanced_sum: f64,
     kinetic: f64,
+    /// The largest and the second largest squared displacement since the last rebuild.
     max_disp_sq: f64,
+    second_disp_sq: f64,
     wall_fx: [f64; WALLS],
     wall_fy: [f64; WALLS],
     wall_touching: [u32; WALLS],
@@ -412,7 +415,9 @@ impl Engine {
                 self.wall_work -= (psum.wall_fx[w] * vx + psum.wall_fy[w] * vy) * self.config.dt;
             }
         }
-        self.needs_rebuild = psum.max_disp_sq > self.search.trigger_sq();
+        self.needs_rebuild = self
+            .search
+            .needs_rebuild(psum.max_disp_sq, psum.second_disp_sq);
         if self.fault.is_none() {
             let st = &self.stats;
             // a non-finite force makes the velocity and so the kinetic energy
@@ -588,7 +593,10 @@ impl Engine {
         for s in &self.particle_sums {
             total.unbalanced_sum += s.unbalanced_sum;
             total.kinetic += s.kinetic;
+            // the two largest of the four
+            let low = total.max_disp_sq.min(s.max_disp_sq);
             total.max_disp_sq = total.max_disp_sq.max(s.max_disp_sq);
+            total.second_disp_sq = low.max(total.second_disp_sq).max(s.second_disp_sq);
             for w in 0..WALLS {
                 total.wall_fx[w] += s.wall_fx[w];
                 total.wall_fy[w] += s.wall_fy[w];
@@ -773,11 +781,14 @@ fn contact_block<const MEASURE: bool>(
     let mut g = Geometry::default();
     let m = b.i.len();
     let mut k0 = 0;
-    // chunks aligned on the table's pair index, as the sums were before blocks
+    // Chunks aligned on the table's pair index. The sums run on through them in
+    // pair order, so the force sum (and the force ratio the servo and the settling
+    // read) does not depend on where the chunks cut the table, and so not on the
+    // open pairs the skin puts in it: the skin changes the cost, never a bit.
     while k0 < m {
         let k1 = ((b.first_pair + k0) / CHUNK + 1) * CHUNK - b.first_pair;
         let k1 = k1.min(m);
-        let s = contact_chunk::<MEASURE>(
+        sums = contact_chunk::<MEASURE>(
             cfg,
             kin,
             vector,
@@ -790,8 +801,8 @@ fn contact_block<const MEASURE: bool>(
             &mut b.broke[k0..k1],
             &mut out,
             &mut g,
+            sums,
         );
-        sums.add(&s);
         k0 = k1;
     }
     assert_eq!(
@@ -849,11 +860,13 @@ fn contact_chunk<const MEASURE: bool>(
     broke: &mut [u8],
     out: &mut Accumulator,
     g: &mut Geometry,
+    before: ContactSums,
 ) -> ContactSums {
     let law = &cfg.law;
     let dt = cfg.dt;
     let contact_damping = cfg.damping.model == DampingModel::Contact && cfg.damping.gamma > 0.0;
-    let mut s = ContactSums::default();
+    // the block's sums so far, carried on
+    let mut s = before;
     // the per-pair arrays cut to the chunk's length: no bounds checks on them below
     let n = ci.len();
     let (cj, bonded, xi) = (&cj[..n], &mut bonded[..n], &mut xi[..n]);
@@ -992,7 +1005,7 @@ fn contact_chunk<const MEASURE: bool>(
         }
         t0 = t1;
     }
-    s.touched = touched;
+    s.touched |= touched;
     s
 }
 
@@ -1168,7 +1181,8 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool>(
     let active = &active[..n_active];
     let mut s = ParticleSums::default();
     // the per-particle sums live in registers, not in `s`, through the loop
-    let (mut unbalanced_sum, mut kinetic, mut max_disp_sq) = (0.0f64, 0.0f64, 0.0f64);
+    let (mut unbalanced_sum, mut kinetic) = (0.0f64, 0.0f64);
+    let (mut max_disp_sq, mut second_disp_sq) = (0.0f64, 0.0f64);
     for k in 0..n {
         // the contact pass left the sums of this disc's pairs in its block here;
         // without rotation no torque is formed (the array stays 0, unread)
@@ -1262,16 +1276,22 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool>(
         };
         kinetic += 0.5 * m * (vx[k] * vx[k] + vy[k] * vy[k]) + rot;
         let (ddx, ddy) = (x[k] - x_ref[k], y[k] - y_ref[k]);
-        // a compare, not f64::max: the maximum is rarely replaced, so the branch is
-        // predicted and the loop carries no chain through it (same result: a NaN
-        // is skipped by both)
+        // compares, not f64::max: the two largest are rarely replaced, so the
+        // branch is predicted and the loop carries no chain through it (a NaN is
+        // skipped)
         let disp_sq = ddx * ddx + ddy * ddy;
-        if disp_sq > max_disp_sq {
-            max_disp_sq = disp_sq;
+        if disp_sq > second_disp_sq {
+            if disp_sq > max_disp_sq {
+                second_disp_sq = max_disp_sq;
+                max_disp_sq = disp_sq;
+            } else {
+                second_disp_sq = disp_sq;
+            }
         }
     }
     s.unbalanced_sum = unbalanced_sum;
     s.kinetic = kinetic;
     s.max_disp_sq = max_disp_sq;
+    s.second_disp_sq = second_disp_sq;
     s
 }

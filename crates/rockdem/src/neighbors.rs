@@ -2,9 +2,13 @@
 //!
 //! The table holds every pair `i < j` whose gap is below `d_crit + skin`, sorted by
 //! `(i, j)`, with its state (bond intact, tangential displacement `xi`). It is rebuilt
-//! from a cell grid only when some disc has moved more than half the skin since the last
-//! rebuild, so between rebuilds no pair can come into contact unseen. The state is
-//! carried across a rebuild by merging the two sorted lists.
+//! from a cell grid only when the two discs that moved most since the last rebuild have
+//! moved more than the skin between them: a pair left out had a gap above `d_crit +
+//! skin`, and its gap can shrink by at most the sum of its two discs' displacements, so
+//! between rebuilds no pair can come within `d_crit` unseen. The state is carried across
+//! a rebuild by merging the two sorted lists. Which pairs beyond `d_crit` the table also
+//! holds changes no force and no sum (the engine's tests check this bit for bit), so the
+//! skin sets the cost of a step, never its result.
 //!
 //! The particles are cut into blocks of [`block_len`] discs (one block below
 //! [`PARALLEL_MIN`], at most [`MAX_BLOCKS`]). A block owns the pairs whose i it holds, a contiguous run of
@@ -110,9 +114,13 @@ impl NeighborSearch {
         }
     }
 
-    /// Squared displacement that triggers a rebuild: (skin / 2)^2.
-    pub fn trigger_sq(&self) -> f64 {
-        0.25 * self.skin * self.skin
+    /// True when the table must be rebuilt before the next step: the largest and
+    /// the second largest squared displacement since the last rebuild add up to
+    /// more than the skin (`sqrt(max_sq) + sqrt(second_sq) > skin`). Against the
+    /// usual half-skin test on the largest alone, a single fast disc (one thrown
+    /// off a failing sample) triggers half as many rebuilds.
+    pub fn needs_rebuild(&self, max_sq: f64, second_sq: f64) -> bool {
+        max_sq.sqrt() + second_sq.sqrt() > self.skin
     }
 
     /// Reference positions of the last rebuild.

@@ -13,19 +13,21 @@ fn bits(v: &[f64]) -> Vec<u64> {
 /// pairs crossing between them), loaded hard enough to break bonds, stepped on
 /// `threads` threads.
 fn loaded_lattice(threads: usize) -> Engine {
-    loaded_lattice_with(threads, true, true)
+    loaded_lattice_with(threads, true, |_| {})
 }
 
-/// [`loaded_lattice`] with or without rotation and the vector geometry.
-fn loaded_lattice_with(threads: usize, rotation: bool, vector: bool) -> Engine {
+/// [`loaded_lattice`] with or without the vector geometry; `tweak` changes its
+/// parameters first.
+fn loaded_lattice_with(threads: usize, vector: bool, tweak: impl FnOnce(&mut Params)) -> Engine {
     let mut p = Params::default();
     p.sample.kind = SampleKind::Triangular;
     p.sample.columns = 100;
     p.sample.rows = 130;
     p.contact.dcrit_ratio = 2e-5;
     p.contact.kt_ratio = 0.3;
-    p.contact.rotation = rotation;
     p.time.dt_factor = 0.2;
+    tweak(&mut p);
+    let rotation = p.contact.rotation;
     let mut discs = rockdem::sample::triangular(&p);
     // radii a little unequal (within the bond length), so that the two discs'
     // distances to the contact point differ
@@ -66,14 +68,20 @@ fn loaded_lattice_with(threads: usize, rotation: bool, vector: bool) -> Engine {
 
 /// Every state and figure of the two runs, bit for bit.
 fn assert_same_bits(a: &Engine, b: &Engine) {
+    assert_eq!(a.contacts.bonded, b.contacts.bonded);
+    assert_eq!(bits(&a.contacts.xi), bits(&b.contacts.xi));
+    assert_same_state_but_the_table(a, b);
+}
+
+/// [`assert_same_bits`] but for which open pairs the two pair tables hold: the
+/// discs, the breaks, the walls and the figures.
+fn assert_same_state_but_the_table(a: &Engine, b: &Engine) {
     let (pa, pb) = (&a.particles, &b.particles);
     assert_eq!(bits(&pa.x), bits(&pb.x));
     assert_eq!(bits(&pa.y), bits(&pb.y));
     assert_eq!(bits(&pa.vx), bits(&pb.vx));
     assert_eq!(bits(&pa.omega), bits(&pb.omega));
     assert_eq!(bits(&pa.fy), bits(&pb.fy));
-    assert_eq!(a.contacts.bonded, b.contacts.bonded);
-    assert_eq!(bits(&a.contacts.xi), bits(&b.contacts.xi));
     assert_eq!(a.breaks, b.breaks);
     assert!(!a.breaks.is_empty(), "the test should break bonds");
     assert_eq!(
@@ -94,13 +102,116 @@ fn one_and_two_threads_give_the_same_bits() {
 #[test]
 fn the_vector_geometry_gives_the_same_bits_as_the_scalar_loop() {
     for rotation in [true, false] {
-        let scalar = loaded_lattice_with(1, rotation, false);
+        let scalar = loaded_lattice_with(1, false, |p| p.contact.rotation = rotation);
         assert!(!scalar.vector_geometry);
-        let vector = loaded_lattice_with(1, rotation, true);
+        let vector = loaded_lattice_with(1, true, |p| p.contact.rotation = rotation);
         #[cfg(target_arch = "x86_64")]
         assert_eq!(vector.vector_geometry, is_x86_feature_detected!("avx2"));
         assert_same_bits(&scalar, &vector);
     }
+}
+
+/// The Verlet skin decides which open pairs beyond d_crit the table also holds
+/// and when it is rebuilt, nothing else: a skin fifty times larger, whose table
+/// also holds every second neighbour of the lattice (twice the pairs, so the
+/// table's chunks cut it elsewhere), gives the same bits, the force ratio (which
+/// the servo and the settling read) included, on one thread and on two.
+#[test]
+fn the_skin_changes_no_bit() {
+    for threads in [1, 2] {
+        let thin = loaded_lattice_with(threads, true, |p| p.numerics.skin_ratio = 0.05);
+        let thick = loaded_lattice_with(threads, true, |p| p.numerics.skin_ratio = 2.5);
+        assert!(thick.contacts.len() > thin.contacts.len());
+        assert!(
+            thin.search.rebuilds > thick.search.rebuilds,
+            "the thin skin should rebuild more often: {} against {}",
+            thin.search.rebuilds,
+            thick.search.rebuilds
+        );
+        assert!(thin.stats.force_ratio > 0.0);
+        assert_same_state_but_the_table(&thin, &thick);
+        // every pair of the thin table is in the thick one with the same state;
+        // the thick one's others are open and unbonded, their springs at rest
+        let state = |e: &Engine| {
+            let c = &e.contacts;
+            (0..c.len())
+                .map(|k| ((c.i[k], c.j[k]), (c.bonded[k], c.xi[k].to_bits())))
+                .collect::<std::collections::BTreeMap<_, _>>()
+        };
+        let (thin, thick) = (state(&thin), state(&thick));
+        for (pair, s) in &thick {
+            match thin.get(pair) {
+                Some(t) => assert_eq!(t, s, "pair {pair:?}"),
+                None => assert_eq!(*s, (false, 0), "pair {pair:?} only in the thick table"),
+            }
+        }
+        assert!(thin.keys().all(|pair| thick.contains_key(pair)));
+    }
+}
+
+/// The rebuild rule never lets a pair come within d_crit unseen: discs of a loose
+/// square grid fly about with random velocities, a few of them fast enough to
+/// cross their neighbours' skin in a handful of steps, and before every step
+/// every pair whose gap is at most d_crit is in the table the step will use.
+#[test]
+fn no_pair_comes_within_reach_unseen() {
+    use rand::{Rng, SeedableRng};
+    let mut p = Params::default();
+    p.gravity.g = 0.0;
+    p.damping.model = rockdem::params::DampingModel::None;
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+    let mut discs = Vec::new();
+    for row in 0..24 {
+        for col in 0..24 {
+            let r = rng.gen_range(p.sample.radius_min..p.sample.radius_max);
+            discs.push(rockdem::particles::Disc {
+                x: 32.0 * col as f64,
+                y: 32.0 * row as f64,
+                r,
+            });
+        }
+    }
+    let mut e = Engine::new(
+        Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
+        rockdem::sample::test_config(&p),
+    );
+    let (dt, reach) = (e.config.dt, e.config.law.dcrit);
+    let skin = e.config.skin;
+    for q in 0..e.particles.len() {
+        // each drifts a skin in 20 steps: two that meet head on close a skin in 10
+        let speed = 0.05 * skin / dt;
+        let angle = rng.gen_range(0.0..std::f64::consts::TAU);
+        e.particles.vx[q] = speed * angle.cos();
+        e.particles.vy[q] = speed * angle.sin();
+    }
+    let mut touching = 0;
+    for _ in 0..1000 {
+        let (x, y, r) = (
+            e.particles.x.clone(),
+            e.particles.y.clone(),
+            e.particles.radius.clone(),
+        );
+        e.step();
+        // a rebuild, if any, came first in the step, from these positions
+        let table: std::collections::HashSet<(u32, u32)> = (0..e.contacts.len())
+            .map(|k| (e.contacts.i[k], e.contacts.j[k]))
+            .collect();
+        for i in 0..x.len() {
+            for j in i + 1..x.len() {
+                let gap = ((x[i] - x[j]).powi(2) + (y[i] - y[j]).powi(2)).sqrt() - r[i] - r[j];
+                if gap <= reach {
+                    touching += 1;
+                    assert!(
+                        table.contains(&(i as u32, j as u32)),
+                        "pair ({i}, {j}) at gap {gap} is not in the table at step {}",
+                        e.step
+                    );
+                }
+            }
+        }
+    }
+    assert!(touching > 50, "the discs should meet: {touching} contacts");
+    assert!(e.search.rebuilds > 50, "{} rebuilds", e.search.rebuilds);
 }
 
 /// A bonded lattice of 128 columns over `blocks` blocks of discs, without
