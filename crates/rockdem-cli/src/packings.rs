@@ -80,17 +80,43 @@ fn parse(text: &str, p: &Params) -> Result<(Vec<Disc>, u64), String> {
     Ok((f.discs, f.deposition_steps))
 }
 
-/// Packings that ship inside rockdem, by fingerprint: the deposit of the default
-/// configuration (the paper's Table 1, seed 1), so that the first `rockdem ucs`
-/// on a new machine does not spend 270 680 of its 352 480 steps depositing it.
-/// Each file is what [`store`] wrote after depositing it, and the test
-/// `the_shipped_packing_is_the_deposit_of_its_configuration` deposits it again and
-/// requires the same bits; a change to the deposit fails that test until the file
-/// is made anew (docs/performance.md says how).
-const SHIPPED: &[(&str, &str)] = &[(
-    DEFAULT_FINGERPRINT,
-    include_str!("../packings/a4d6862895a514b5.toml"),
-)];
+/// Packings that ship inside rockdem, by fingerprint, so that the two commands
+/// people run first do not spend most of their steps depositing:
+/// - the default configuration's (the paper's Table 1, seed 1): 270 680 of the
+///   first `rockdem ucs`'s 352 480 steps;
+/// - the paper study's five (Table 1 at time step factor 0.3, seeds 1 to 5):
+///   877 410 steps, the first minute of `rockdem study --preset paper`.
+///
+/// Each file is what [`store`] wrote after depositing it (1.9 MB in all), and the
+/// test `every_shipped_packing_is_the_deposit_of_its_configuration` deposits each
+/// again and requires the same bits; a change to the deposit fails that test
+/// until the files are made anew (docs/performance.md says how).
+const SHIPPED: &[(&str, &str)] = &[
+    (
+        DEFAULT_FINGERPRINT,
+        include_str!("../packings/a4d6862895a514b5.toml"),
+    ),
+    (
+        "b7e25b1496fad344",
+        include_str!("../packings/b7e25b1496fad344.toml"),
+    ),
+    (
+        "55cfed50d3d0fc41",
+        include_str!("../packings/55cfed50d3d0fc41.toml"),
+    ),
+    (
+        "1d25854c0d22cd3e",
+        include_str!("../packings/1d25854c0d22cd3e.toml"),
+    ),
+    (
+        "51d659ba30ad5ac3",
+        include_str!("../packings/51d659ba30ad5ac3.toml"),
+    ),
+    (
+        "e19449fbcce33f78",
+        include_str!("../packings/e19449fbcce33f78.toml"),
+    ),
+];
 
 /// The fingerprint of the default configuration's packing.
 const DEFAULT_FINGERPRINT: &str = "a4d6862895a514b5";
@@ -232,23 +258,40 @@ pub fn through_cache(
 mod tests {
     use super::*;
 
-    /// The shipped packing is what depositing its configuration gives now, bit for
-    /// bit, and the default configuration finds it. A change to the deposit (or to
-    /// what a packing depends on) fails here until the file is made anew.
+    /// Every shipped packing is what depositing its configuration gives now, bit
+    /// for bit, and is found by that configuration: the default one, and every
+    /// case of the paper study. A change to the deposit (or to what a packing
+    /// depends on) fails here until the files are made anew.
     #[test]
-    fn the_shipped_packing_is_the_deposit_of_its_configuration() {
-        let p = Params::default();
-        assert_eq!(fingerprint(&packing_params(&p)), DEFAULT_FINGERPRINT);
-        let (shipped_discs, shipped_steps, fp) =
-            shipped(&p).expect("the default configuration's packing is shipped");
-        assert_eq!(fp, DEFAULT_FINGERPRINT);
-        let (discs, steps) =
-            rockdem::sample::packing_discs(&p, &mut rockdem::run::Silent).expect("deposits");
-        assert_eq!(shipped_steps, steps, "deposition steps");
-        assert_eq!(shipped_discs.len(), discs.len());
-        for (q, (a, b)) in shipped_discs.iter().zip(&discs).enumerate() {
-            let bits = |d: &Disc| [d.x.to_bits(), d.y.to_bits(), d.r.to_bits()];
-            assert_eq!(bits(a), bits(b), "disc {q}: shipped {a:?}, deposited {b:?}");
+    fn every_shipped_packing_is_the_deposit_of_its_configuration() {
+        use rayon::prelude::*;
+        assert_eq!(
+            fingerprint(&packing_params(&Params::default())),
+            DEFAULT_FINGERPRINT
+        );
+        SHIPPED.par_iter().for_each(|&(key, text)| {
+            let f: PackingFile = toml::from_str(text).expect("a packing file");
+            assert_eq!(f.fingerprint, key, "the file's name and its fingerprint");
+            let (shipped_discs, shipped_steps, fp) =
+                shipped(&f.params).expect("its configuration finds it");
+            assert_eq!(fp, key);
+            let (discs, steps) =
+                rockdem::sample::packing_discs(&f.params, &mut rockdem::run::Silent)
+                    .expect("deposits");
+            assert_eq!(shipped_steps, steps, "{key}: deposition steps");
+            assert_eq!(shipped_discs.len(), discs.len());
+            for (q, (a, b)) in shipped_discs.iter().zip(&discs).enumerate() {
+                let bits = |d: &Disc| [d.x.to_bits(), d.y.to_bits(), d.r.to_bits()];
+                assert_eq!(
+                    bits(a),
+                    bits(b),
+                    "{key}, disc {q}: shipped {a:?}, deposited {b:?}"
+                );
+            }
+        });
+        assert!(shipped(&Params::default()).is_some());
+        for case in rockdem::study::StudySpec::paper().cases() {
+            assert!(shipped(&case.params).is_some(), "{}", case.id);
         }
     }
 
