@@ -496,7 +496,7 @@ pub const FIELDS: &[Field] = &[
     Field { path: "analysis.e_window_hi", unit: "-", doc: "E fit window: upper bound as a fraction of the peak stress increment", range: Range::Closed(0.0, 1.0) },
     Field { path: "time.dt_factor", unit: "-", doc: "C in dt = C min sqrt(m / k_max); stable up to 0.577 (0.333 with rotation), divided by sqrt(1 + gamma) under local damping (0.443 for gamma = 0.7)", range: Range::OpenClosed(0.0, DT_FACTOR_MAX) },
     Field { path: "time.dt", unit: "s", doc: "explicit time step; 0 means use dt_factor", range: Range::NonNegative },
-    Field { path: "numerics.skin_ratio", unit: "-", doc: "Verlet skin / radius_min: neighbour lists are rebuilt when a disc has moved half the skin", range: Range::OpenClosed(0.0, 10.0) },
+    Field { path: "numerics.skin_ratio", unit: "-", doc: "Verlet skin / radius_min: the pair table is rebuilt when the two discs that moved most have moved the skin between them; a cost, not a result (it changes no bit)", range: Range::OpenClosed(0.0, 10.0) },
 ];
 
 /// A TOML parser message on one line: the location and the reason, without the
