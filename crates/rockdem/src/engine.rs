@@ -1276,18 +1276,26 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool>(
         };
         kinetic += 0.5 * m * (vx[k] * vx[k] + vy[k] * vy[k]) + rot;
         let (ddx, ddy) = (x[k] - x_ref[k], y[k] - y_ref[k]);
-        // compares, not f64::max: the two largest are rarely replaced, so the
-        // branch is predicted and the loop carries no chain through it (a NaN is
-        // skipped)
+        // the two largest without a branch (selects, not f64::max, which would
+        // add NaN tests; a NaN is skipped). Branches on "a new maximum" were 9 %
+        // slower on the compression test: the discs come roughly in height order,
+        // so the displacements of the top ones keep setting new records.
         let disp_sq = ddx * ddx + ddy * ddy;
-        if disp_sq > second_disp_sq {
-            if disp_sq > max_disp_sq {
-                second_disp_sq = max_disp_sq;
-                max_disp_sq = disp_sq;
-            } else {
-                second_disp_sq = disp_sq;
-            }
-        }
+        let low = if disp_sq > max_disp_sq {
+            max_disp_sq
+        } else {
+            disp_sq
+        };
+        max_disp_sq = if disp_sq > max_disp_sq {
+            disp_sq
+        } else {
+            max_disp_sq
+        };
+        second_disp_sq = if low > second_disp_sq {
+            low
+        } else {
+            second_disp_sq
+        };
     }
     s.unbalanced_sum = unbalanced_sum;
     s.kinetic = kinetic;
