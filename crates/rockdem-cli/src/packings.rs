@@ -80,8 +80,17 @@ fn parse(text: &str, p: &Params) -> Result<(Vec<Disc>, u64), String> {
     Ok((f.discs, f.deposition_steps))
 }
 
-/// Packings that ship inside rockdem, by fingerprint, so that the two commands
-/// people run first do not spend most of their steps depositing:
+/// A shipped packing by its fingerprint, which also names its file (one literal
+/// for both, so the two cannot disagree).
+macro_rules! shipped_file {
+    ($fp:literal) => {
+        ($fp, include_str!(concat!("../packings/", $fp, ".toml")))
+    };
+}
+
+/// Packings that ship inside rockdem, by fingerprint (the default configuration's
+/// first), so that the two commands people run first do not spend most of their
+/// steps depositing:
 /// - the default configuration's (the paper's Table 1, seed 1): 270 680 of the
 ///   first `rockdem ucs`'s 352 480 steps;
 /// - the paper study's five (Table 1 at time step factor 0.3, seeds 1 to 5):
@@ -92,34 +101,13 @@ fn parse(text: &str, p: &Params) -> Result<(Vec<Disc>, u64), String> {
 /// again and requires the same bits; a change to the deposit fails that test
 /// until the files are made anew (docs/performance.md says how).
 const SHIPPED: &[(&str, &str)] = &[
-    (
-        DEFAULT_FINGERPRINT,
-        include_str!("../packings/a4d6862895a514b5.toml"),
-    ),
-    (
-        "b7e25b1496fad344",
-        include_str!("../packings/b7e25b1496fad344.toml"),
-    ),
-    (
-        "55cfed50d3d0fc41",
-        include_str!("../packings/55cfed50d3d0fc41.toml"),
-    ),
-    (
-        "1d25854c0d22cd3e",
-        include_str!("../packings/1d25854c0d22cd3e.toml"),
-    ),
-    (
-        "51d659ba30ad5ac3",
-        include_str!("../packings/51d659ba30ad5ac3.toml"),
-    ),
-    (
-        "e19449fbcce33f78",
-        include_str!("../packings/e19449fbcce33f78.toml"),
-    ),
+    shipped_file!("a4d6862895a514b5"),
+    shipped_file!("b7e25b1496fad344"),
+    shipped_file!("55cfed50d3d0fc41"),
+    shipped_file!("1d25854c0d22cd3e"),
+    shipped_file!("51d659ba30ad5ac3"),
+    shipped_file!("e19449fbcce33f78"),
 ];
-
-/// The fingerprint of the default configuration's packing.
-const DEFAULT_FINGERPRINT: &str = "a4d6862895a514b5";
 
 /// The packing of `p` (discs, deposition steps and fingerprint) if rockdem ships
 /// it (see [`SHIPPED`]).
@@ -267,8 +255,10 @@ mod tests {
         use rayon::prelude::*;
         assert_eq!(
             fingerprint(&packing_params(&Params::default())),
-            DEFAULT_FINGERPRINT
+            "a4d6862895a514b5",
+            "the first shipped packing is the default configuration's"
         );
+        assert_eq!(SHIPPED[0].0, "a4d6862895a514b5");
         SHIPPED.par_iter().for_each(|&(key, text)| {
             let f: PackingFile = toml::from_str(text).expect("a packing file");
             assert_eq!(f.fingerprint, key, "the file's name and its fingerprint");

@@ -1000,8 +1000,9 @@ pub fn load_dir(dir: &Path) -> Result<StudySpec, Failure> {
 
 /// `rockdem study plan`: the case list (DIR/cases.csv, one line per array index
 /// of `study slurm --per case`) and the friction groups (DIR/groups.csv, one line
-/// per array index of `study slurm --per group`).
-pub fn plan(dir: &Path, spec: &StudySpec) -> Result<usize, Failure> {
+/// per array index of `study slurm --per group`). Returns how many cases and
+/// how many groups.
+pub fn plan(dir: &Path, spec: &StudySpec) -> Result<(usize, usize), Failure> {
     open_dir(dir, spec)?;
     let keys: Vec<&str> = spec.vary.iter().map(|(k, _)| k.as_str()).collect();
     let mut out = provenance_line(spec);
@@ -1024,14 +1025,15 @@ pub fn plan(dir: &Path, spec: &StudySpec) -> Result<usize, Failure> {
     }
     write_atomic(&dir.join("cases.csv"), out.as_bytes())?;
     // the array indices of `study slurm --per group`
-    let mut groups = provenance_line(spec);
-    groups.push_str("index,cases\n");
-    for (g, members) in study_groups(&cases).iter().enumerate() {
+    let groups = study_groups(&cases);
+    let mut text = provenance_line(spec);
+    text.push_str("index,cases\n");
+    for (g, members) in groups.iter().enumerate() {
         let ids: Vec<&str> = members.iter().map(|c| c.id.as_str()).collect();
-        groups.push_str(&format!("{g},{}\n", ids.join(";")));
+        text.push_str(&format!("{g},{}\n", ids.join(";")));
     }
-    write_atomic(&dir.join("groups.csv"), groups.as_bytes())?;
-    Ok(cases.len())
+    write_atomic(&dir.join("groups.csv"), text.as_bytes())?;
+    Ok((cases.len(), groups.len()))
 }
 
 /// `rockdem study run-case DIR --index I`: one case, as a SLURM array task runs it.
@@ -1390,8 +1392,7 @@ pub fn main(args: StudyArgs) -> Result<(), Failure> {
         }
         Some(Action::Plan { dir, spec }) => {
             let spec = resolve(&spec)?;
-            let n = plan(&dir, &spec)?;
-            let groups = study_groups(&spec.cases()).len();
+            let (n, groups) = plan(&dir, &spec)?;
             println!(
                 "{n} cases in {}/cases.csv (array indices 0-{}), {groups} friction groups in {}/groups.csv (array indices 0-{})",
                 dir.display(),
