@@ -1,7 +1,8 @@
 //! One time step, in order (the engine list, as Yade writes it):
 //!
-//! 1. **Collider** — rebuild the pair table if the two discs that moved most since the
-//!    last rebuild have moved the skin between them.
+//! 1. **Collider** — bring the pair table up to date if the two discs that moved most
+//!    since they were last searched have moved the skin between them: the few fast
+//!    discs searched again alone, or the whole table rebuilt.
 //! 2. **Contact law** — for every pair, the paper's law ([`crate::contact::pair_force`]):
 //!    force and torques, bond state, breaks, added into the two discs' sums in pair
 //!    order (per block of discs, parallel over blocks; see [`crate::neighbors`]).
@@ -149,7 +150,8 @@ impl ContactSums {
 struct ParticleSums {
     unbalanced_sum: f64,
     kinetic: f64,
-    /// The largest and the second largest squared displacement since the last rebuild.
+    /// The largest and the second largest squared displacement since the disc was
+    /// last searched.
     max_disp_sq: f64,
     second_disp_sq: f64,
     wall_fx: [f64; WALLS],
@@ -302,11 +304,30 @@ impl Engine {
         self.walls[id as usize] = w;
     }
 
-    /// Rebuilds the pair table now (it is also rebuilt automatically when needed).
+    /// Rebuilds the pair table now (it is also brought up to date automatically when
+    /// needed).
     pub fn rebuild_neighbors(&mut self) {
         self.search.reach = self.config.law.dcrit;
         self.search.skin = self.config.skin;
         let dropped = self.search.rebuild(&self.particles, &mut self.contacts);
+        self.log_dropped(dropped);
+        self.needs_rebuild = false;
+    }
+
+    /// Brings the pair table up to date: the few discs that moved fast searched
+    /// again alone, or the whole table rebuilt ([`NeighborSearch::refresh`]; the
+    /// same bits either way). A changed reach or skin rebuilds.
+    fn refresh_neighbors(&mut self) {
+        if self.search.reach != self.config.law.dcrit || self.search.skin != self.config.skin {
+            return self.rebuild_neighbors();
+        }
+        let dropped = self.search.refresh(&self.particles, &mut self.contacts);
+        self.log_dropped(dropped);
+        self.needs_rebuild = false;
+    }
+
+    /// Logs the bonded pairs a rebuild dropped as tensile breaks.
+    fn log_dropped(&mut self, dropped: Vec<(u32, u32)>) {
         for (i, j) in dropped {
             let (x, y) = contact_point(&self.particles, i as usize, j as usize);
             self.breaks.push(BreakEvent {
@@ -319,7 +340,6 @@ impl Engine {
                 j,
             });
         }
-        self.needs_rebuild = false;
     }
 
     /// Bonds every pair whose gap is not larger than d_crit (`delta >= -d_crit`),
@@ -367,7 +387,7 @@ impl Engine {
     /// overlap and the wall forces are formed on every step.
     fn advance(&mut self, measure: bool) {
         if self.needs_rebuild {
-            self.rebuild_neighbors();
+            self.refresh_neighbors();
         }
         let csum = if measure {
             self.contact_pass::<true>()

@@ -1,14 +1,19 @@
 //! The pair table and the neighbour search that fills it.
 //!
 //! The table holds every pair `i < j` whose gap is below `d_crit + skin`, sorted by
-//! `(i, j)`, with its state (bond intact, tangential displacement `xi`). It is rebuilt
-//! from a cell grid only when the two discs that moved most since the last rebuild have
-//! moved more than the skin between them: a pair left out had a gap above `d_crit +
-//! skin`, and its gap can shrink by at most the sum of its two discs' displacements, so
-//! between rebuilds no pair can come within `d_crit` unseen. The state is carried across
-//! a rebuild by merging the two sorted lists. Which pairs beyond `d_crit` the table also
-//! holds changes no force and no sum (the engine's tests check this bit for bit), so the
-//! skin sets the cost of a step, never its result.
+//! `(i, j)`, with its state (bond intact, tangential displacement `xi`). Each disc
+//! keeps the position it was last searched at (its reference), and a pair left out
+//! of the table had a gap above `d_crit + skin` between the references of its discs.
+//! Its gap can shrink by at most the sum of its two discs' displacements since then,
+//! so while the two largest displacements add up to no more than the skin, no pair
+//! can come within `d_crit` unseen. Once they do, the discs that moved more than a
+//! quarter of the skin are searched again ([`NeighborSearch::refresh`]): a disc or two
+//! thrown off a failing sample alone, the whole table from a cell grid otherwise. The
+//! state is
+//! carried across a rebuild by merging the two sorted lists. Which pairs beyond
+//! `d_crit` the table also holds changes no force and no sum (the engine's tests check
+//! this bit for bit), so the skin and the searches set the cost of a step, never its
+//! result.
 //!
 //! The particles are cut into blocks of [`block_len`] discs (one block below
 //! [`PARALLEL_MIN`], at most [`MAX_BLOCKS`]). A block owns the pairs whose i it holds, a contiguous run of
@@ -100,9 +105,21 @@ pub struct NeighborSearch {
     pub reach: f64,
     x_ref: Vec<f64>,
     y_ref: Vec<f64>,
-    /// How many rebuilds so far.
+    /// How many rebuilds of the whole table so far.
     pub rebuilds: u64,
+    /// How many searches of a few fast discs alone so far ([`NeighborSearch::refresh`]).
+    pub partial_searches: u64,
+    /// Most discs a refresh searches again alone (more, and it rebuilds the table);
+    /// [`MAX_FAST`] by default, 0 to rebuild every time.
+    pub max_fast: usize,
+    /// Pairs the partial searches have added since the last rebuild.
+    added: usize,
 }
+
+/// Most discs [`NeighborSearch::refresh`] searches again alone. Each is compared with
+/// every disc (a microsecond or two at 4000 discs, against about 300 for a rebuild of
+/// the whole table), so only a handful are worth it.
+pub const MAX_FAST: usize = 8;
 
 impl NeighborSearch {
     /// A search with skin `skin` (m) keeping pairs with gaps up to `reach + skin`.
@@ -110,8 +127,108 @@ impl NeighborSearch {
         NeighborSearch {
             skin,
             reach,
+            max_fast: MAX_FAST,
             ..Default::default()
         }
+    }
+
+    /// Brings the table up to date once [`NeighborSearch::needs_rebuild`] says so.
+    /// When at most [`NeighborSearch::max_fast`] discs have moved more than a quarter of the
+    /// skin since they were last searched, only they are searched again, against the
+    /// references of all the others: every other disc has moved a quarter of the skin
+    /// at most, so no two of them can close the skin between them, and half the skin
+    /// is left before the next search (with only the discs beyond half the skin
+    /// searched again, the next search came within a step or two). A fast disc's pairs
+    /// not yet in the table join it, unbonded and at rest, as a rebuild would have
+    /// added them; pairs that moved apart stay until the next rebuild (they are open,
+    /// which changes no bit). Otherwise, or once the searches have added more than a
+    /// sixteenth of the table, the whole table is rebuilt ([`NeighborSearch::rebuild`]).
+    /// Returns the bonded pairs a rebuild dropped (see there).
+    pub fn refresh(&mut self, p: &Particles, c: &mut Contacts) -> Vec<(u32, u32)> {
+        let n = p.len();
+        if self.x_ref.len() == n && self.added <= c.len() / 16 + 64 && self.max_fast > 0 {
+            let quarter_sq = self.skin * self.skin / 16.0;
+            let mut fast = Vec::new();
+            for k in 0..n {
+                let (dx, dy) = (p.x[k] - self.x_ref[k], p.y[k] - self.y_ref[k]);
+                let d2 = dx * dx + dy * dy;
+                // a NaN counts as fast: it goes on to the rebuild and the health checks
+                if d2 > quarter_sq || d2.is_nan() {
+                    fast.push(k);
+                    if fast.len() > self.max_fast {
+                        break;
+                    }
+                }
+            }
+            if !fast.is_empty() && fast.len() <= self.max_fast {
+                self.search_again(p, c, &fast);
+                return Vec::new();
+            }
+        }
+        self.rebuild(p, c)
+    }
+
+    /// Searches the discs `fast` again at their current positions (see
+    /// [`NeighborSearch::refresh`]): each becomes its own reference and is compared with
+    /// the references of all the discs.
+    fn search_again(&mut self, p: &Particles, c: &mut Contacts, fast: &[usize]) {
+        self.partial_searches += 1;
+        let mut new_pairs: Vec<(u32, u32)> = Vec::new();
+        for &f in fast {
+            self.x_ref[f] = p.x[f];
+            self.y_ref[f] = p.y[f];
+        }
+        for &f in fast {
+            let (xf, yf, af) = (self.x_ref[f], self.y_ref[f], p.radius[f]);
+            for j in 0..p.len() {
+                let (dx, dy) = (xf - self.x_ref[j], yf - self.y_ref[j]);
+                let reach = af + p.radius[j] + self.reach + self.skin;
+                if j != f && dx * dx + dy * dy < reach * reach {
+                    let (a, b) = (f.min(j) as u32, f.max(j) as u32);
+                    // the table is sorted by (i, j): the run of i = a, then j = b in it
+                    let run = c.i.partition_point(|&x| x < a)..c.i.partition_point(|&x| x <= a);
+                    if c.j[run].binary_search(&b).is_err() {
+                        new_pairs.push((a, b));
+                    }
+                }
+            }
+        }
+        if new_pairs.is_empty() {
+            return;
+        }
+        // two fast discs near each other find their pair twice
+        new_pairs.sort_unstable();
+        new_pairs.dedup();
+        self.added += new_pairs.len();
+        let m = c.len() + new_pairs.len();
+        let (mut i, mut j) = (Vec::with_capacity(m), Vec::with_capacity(m));
+        let (mut bonded, mut xi) = (Vec::with_capacity(m), Vec::with_capacity(m));
+        let mut fresh = new_pairs.into_iter().peekable();
+        for k in 0..c.len() {
+            while let Some(&(a, b)) = fresh.peek().filter(|&&q| q < (c.i[k], c.j[k])) {
+                i.push(a);
+                j.push(b);
+                bonded.push(false);
+                xi.push(0.0);
+                fresh.next();
+            }
+            i.push(c.i[k]);
+            j.push(c.j[k]);
+            bonded.push(c.bonded[k]);
+            xi.push(c.xi[k]);
+        }
+        for (a, b) in fresh {
+            i.push(a);
+            j.push(b);
+            bonded.push(false);
+            xi.push(0.0);
+        }
+        (c.i, c.j, c.bonded, c.xi) = (i, j, bonded, xi);
+        // as after a rebuild: no pair force until the next step writes them
+        c.fx = vec![0.0; m];
+        c.fy = vec![0.0; m];
+        c.broke = vec![0; m];
+        build_blocks(p.len(), c);
     }
 
     /// True when the table must be rebuilt before the next step: the largest and
@@ -137,6 +254,7 @@ impl NeighborSearch {
         let mut dropped = Vec::new();
         let n = p.len();
         self.rebuilds += 1;
+        self.added = 0;
         self.x_ref.clear();
         self.x_ref.extend_from_slice(&p.x);
         self.y_ref.clear();

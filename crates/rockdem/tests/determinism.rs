@@ -214,6 +214,111 @@ fn no_pair_comes_within_reach_unseen() {
     assert!(e.search.rebuilds > 50, "{} rebuilds", e.search.rebuilds);
 }
 
+/// A disc shot along a row of discs at rest (a Newton's cradle of a few hundred
+/// m/s, among discs that drift slowly): the one or two fast discs are searched
+/// again alone instead of the whole table being rebuilt every few steps. No pair
+/// within reach is ever missing from the table, and the run is bit for bit the run
+/// that rebuilds the whole table every time.
+#[test]
+fn a_disc_shot_through_a_sample_is_searched_alone_and_changes_no_bit() {
+    use rand::{Rng, SeedableRng};
+    let mut p = Params::default();
+    p.gravity.g = 0.0;
+    p.damping.model = rockdem::params::DampingModel::None;
+    let shoot = |max_fast: usize, check: bool| {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let mut discs = Vec::new();
+        for row in 0..24 {
+            for col in 0..24 {
+                let r = rng.gen_range(p.sample.radius_min..p.sample.radius_max);
+                discs.push(rockdem::particles::Disc {
+                    x: 32.0 * col as f64,
+                    y: 32.0 * row as f64,
+                    r,
+                });
+            }
+        }
+        let mut e = Engine::new(
+            Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
+            rockdem::sample::test_config(&p),
+        );
+        e.search.max_fast = max_fast;
+        let (dt, reach, skin) = (e.config.dt, e.config.law.dcrit, e.config.skin);
+        for q in 0..e.particles.len() {
+            // a slow drift: a five-hundredth of the skin a step
+            let angle = rng.gen_range(0.0..std::f64::consts::TAU);
+            e.particles.vx[q] = 0.002 * skin / dt * angle.cos();
+            e.particles.vy[q] = 0.002 * skin / dt * angle.sin();
+        }
+        // the first disc of the middle row, at 0.3 skins a step along it
+        e.particles.vx[12 * 24] = 0.3 * skin / dt;
+        e.particles.vy[12 * 24] = 0.0;
+        let mut touching = 0;
+        for _ in 0..800 {
+            let (x, y, r) = (
+                e.particles.x.clone(),
+                e.particles.y.clone(),
+                e.particles.radius.clone(),
+            );
+            e.step();
+            if !check {
+                continue;
+            }
+            // a search, if any, came first in the step, from these positions
+            let table: std::collections::HashSet<(u32, u32)> = (0..e.contacts.len())
+                .map(|k| (e.contacts.i[k], e.contacts.j[k]))
+                .collect();
+            for i in 0..x.len() {
+                for j in i + 1..x.len() {
+                    let gap = ((x[i] - x[j]).powi(2) + (y[i] - y[j]).powi(2)).sqrt() - r[i] - r[j];
+                    if gap <= reach {
+                        touching += 1;
+                        assert!(
+                            table.contains(&(i as u32, j as u32)),
+                            "pair ({i}, {j}) at gap {gap} is not in the table at step {}",
+                            e.step
+                        );
+                    }
+                }
+            }
+        }
+        assert!(e.fault.is_none(), "{:?}", e.fault);
+        (e, touching)
+    };
+    let (alone, touching) = shoot(rockdem::neighbors::MAX_FAST, true);
+    let (whole, _) = shoot(0, false);
+    assert!(
+        touching > 20,
+        "the shot disc should strike others: {touching}"
+    );
+    // it struck others and gave them most of its speed
+    let v_end = alone.particles.vx[12 * 24].hypot(alone.particles.vy[12 * 24]);
+    assert!(
+        v_end < 0.5 * 0.3 * alone.config.skin / alone.config.dt,
+        "{v_end} m/s"
+    );
+    assert!(
+        alone.search.partial_searches > 50,
+        "{}",
+        alone.search.partial_searches
+    );
+    assert_eq!(whole.search.partial_searches, 0);
+    // (the row ends up moving as a whole, more discs than are searched alone)
+    assert!(
+        alone.search.rebuilds * 5 < whole.search.rebuilds,
+        "{} rebuilds against {}",
+        alone.search.rebuilds,
+        whole.search.rebuilds
+    );
+    let (pa, pb) = (&alone.particles, &whole.particles);
+    assert_eq!(bits(&pa.x), bits(&pb.x));
+    assert_eq!(bits(&pa.y), bits(&pb.y));
+    assert_eq!(bits(&pa.vx), bits(&pb.vx));
+    assert_eq!(bits(&pa.vy), bits(&pb.vy));
+    assert_eq!(bits(&pa.fx), bits(&pb.fx));
+    assert_eq!(alone.stats, whole.stats);
+}
+
 /// A bonded lattice of 128 columns over `blocks` blocks of discs, without
 /// gravity, set moving by a deterministic velocity field that strains it;
 /// `tweak` changes its parameters first.
