@@ -214,79 +214,106 @@ fn no_pair_comes_within_reach_unseen() {
     assert!(e.search.rebuilds > 50, "{} rebuilds", e.search.rebuilds);
 }
 
-/// A disc shot along a row of discs at rest (a Newton's cradle of a few hundred
-/// m/s, among discs that drift slowly): the one or two fast discs are searched
-/// again alone instead of the whole table being rebuilt every few steps. No pair
-/// within reach is ever missing from the table, and the run is bit for bit the run
-/// that rebuilds the whole table every time.
-#[test]
-fn a_disc_shot_through_a_sample_is_searched_alone_and_changes_no_bit() {
+/// A square grid of `side` x `side` discs 32 m apart (radii of Table 1), drifting
+/// slowly without gravity or damping, and the disc of row `row`, column `col`
+/// shot along its row at 0.3 skins a step (a Newton's cradle of a few hundred
+/// m/s), stepped 800 times on `threads` threads with at most `max_fast` discs
+/// searched again alone. With `check`, before every step every pair within reach
+/// must be in the table; returns the engine and how many such pairs were seen.
+fn shot_grid(
+    side: usize,
+    (row, col): (usize, usize),
+    max_fast: usize,
+    threads: usize,
+    check: bool,
+) -> (Engine, usize) {
     use rand::{Rng, SeedableRng};
     let mut p = Params::default();
     p.gravity.g = 0.0;
     p.damping.model = rockdem::params::DampingModel::None;
-    let shoot = |max_fast: usize, check: bool| {
-        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
-        let mut discs = Vec::new();
-        for row in 0..24 {
-            for col in 0..24 {
-                let r = rng.gen_range(p.sample.radius_min..p.sample.radius_max);
-                discs.push(rockdem::particles::Disc {
-                    x: 32.0 * col as f64,
-                    y: 32.0 * row as f64,
-                    r,
-                });
-            }
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+    let mut discs = Vec::new();
+    for r in 0..side {
+        for c in 0..side {
+            let radius = rng.gen_range(p.sample.radius_min..p.sample.radius_max);
+            discs.push(rockdem::particles::Disc {
+                x: 32.0 * c as f64,
+                y: 32.0 * r as f64,
+                r: radius,
+            });
         }
-        let mut e = Engine::new(
-            Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
-            rockdem::sample::test_config(&p),
+    }
+    let mut e = Engine::new(
+        Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
+        rockdem::sample::test_config(&p),
+    );
+    e.search.max_fast = max_fast;
+    let (dt, reach, skin) = (e.config.dt, e.config.law.dcrit, e.config.skin);
+    for q in 0..e.particles.len() {
+        // a slow drift: a five-hundredth of the skin a step
+        let angle = rng.gen_range(0.0..std::f64::consts::TAU);
+        e.particles.vx[q] = 0.002 * skin / dt * angle.cos();
+        e.particles.vy[q] = 0.002 * skin / dt * angle.sin();
+    }
+    e.particles.vx[row * side + col] = 0.3 * skin / dt;
+    e.particles.vy[row * side + col] = 0.0;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let mut touching = 0;
+    for _ in 0..800 {
+        let (x, y, r) = (
+            e.particles.x.clone(),
+            e.particles.y.clone(),
+            e.particles.radius.clone(),
         );
-        e.search.max_fast = max_fast;
-        let (dt, reach, skin) = (e.config.dt, e.config.law.dcrit, e.config.skin);
-        for q in 0..e.particles.len() {
-            // a slow drift: a five-hundredth of the skin a step
-            let angle = rng.gen_range(0.0..std::f64::consts::TAU);
-            e.particles.vx[q] = 0.002 * skin / dt * angle.cos();
-            e.particles.vy[q] = 0.002 * skin / dt * angle.sin();
+        pool.install(|| e.step());
+        if !check {
+            continue;
         }
-        // the first disc of the middle row, at 0.3 skins a step along it
-        e.particles.vx[12 * 24] = 0.3 * skin / dt;
-        e.particles.vy[12 * 24] = 0.0;
-        let mut touching = 0;
-        for _ in 0..800 {
-            let (x, y, r) = (
-                e.particles.x.clone(),
-                e.particles.y.clone(),
-                e.particles.radius.clone(),
-            );
-            e.step();
-            if !check {
-                continue;
-            }
-            // a search, if any, came first in the step, from these positions
-            let table: std::collections::HashSet<(u32, u32)> = (0..e.contacts.len())
-                .map(|k| (e.contacts.i[k], e.contacts.j[k]))
-                .collect();
-            for i in 0..x.len() {
-                for j in i + 1..x.len() {
-                    let gap = ((x[i] - x[j]).powi(2) + (y[i] - y[j]).powi(2)).sqrt() - r[i] - r[j];
-                    if gap <= reach {
-                        touching += 1;
-                        assert!(
-                            table.contains(&(i as u32, j as u32)),
-                            "pair ({i}, {j}) at gap {gap} is not in the table at step {}",
-                            e.step
-                        );
-                    }
+        // a search, if any, came first in the step, from these positions
+        let table: std::collections::HashSet<(u32, u32)> = (0..e.contacts.len())
+            .map(|k| (e.contacts.i[k], e.contacts.j[k]))
+            .collect();
+        for i in 0..x.len() {
+            for j in i + 1..x.len() {
+                let gap = ((x[i] - x[j]).powi(2) + (y[i] - y[j]).powi(2)).sqrt() - r[i] - r[j];
+                if gap <= reach {
+                    touching += 1;
+                    assert!(
+                        table.contains(&(i as u32, j as u32)),
+                        "pair ({i}, {j}) at gap {gap} is not in the table at step {}",
+                        e.step
+                    );
                 }
             }
         }
-        assert!(e.fault.is_none(), "{:?}", e.fault);
-        (e, touching)
-    };
-    let (alone, touching) = shoot(rockdem::neighbors::MAX_FAST, true);
-    let (whole, _) = shoot(0, false);
+    }
+    assert!(e.fault.is_none(), "{:?}", e.fault);
+    (e, touching)
+}
+
+/// Positions, velocities, forces and figures, bit for bit.
+fn assert_same_motion(a: &Engine, b: &Engine) {
+    let (pa, pb) = (&a.particles, &b.particles);
+    assert_eq!(bits(&pa.x), bits(&pb.x));
+    assert_eq!(bits(&pa.y), bits(&pb.y));
+    assert_eq!(bits(&pa.vx), bits(&pb.vx));
+    assert_eq!(bits(&pa.vy), bits(&pb.vy));
+    assert_eq!(bits(&pa.fx), bits(&pb.fx));
+    assert_eq!(a.stats, b.stats);
+}
+
+/// A disc shot through a sample: the one or two fast discs are searched again
+/// alone instead of the whole table being rebuilt every few steps. No pair within
+/// reach is ever missing from the table, and the run is bit for bit the run that
+/// rebuilds the whole table every time.
+#[test]
+fn a_disc_shot_through_a_sample_is_searched_alone_and_changes_no_bit() {
+    let shot = (12, 0);
+    let (alone, touching) = shot_grid(24, shot, rockdem::neighbors::MAX_FAST, 1, true);
+    let (whole, _) = shot_grid(24, shot, 0, 1, false);
     assert!(
         touching > 20,
         "the shot disc should strike others: {touching}"
@@ -310,13 +337,35 @@ fn a_disc_shot_through_a_sample_is_searched_alone_and_changes_no_bit() {
         alone.search.rebuilds,
         whole.search.rebuilds
     );
-    let (pa, pb) = (&alone.particles, &whole.particles);
-    assert_eq!(bits(&pa.x), bits(&pb.x));
-    assert_eq!(bits(&pa.y), bits(&pb.y));
-    assert_eq!(bits(&pa.vx), bits(&pb.vx));
-    assert_eq!(bits(&pa.vy), bits(&pb.vy));
-    assert_eq!(bits(&pa.fx), bits(&pb.fx));
-    assert_eq!(alone.stats, whole.stats);
+    assert_same_motion(&alone, &whole);
+}
+
+/// The same across blocks: a grid of 9216 discs (three blocks), the shot along
+/// the row where the second block begins, so that the pairs the partial searches
+/// add cross between blocks; on two threads against whole-table rebuilds on one.
+#[test]
+fn the_discs_searched_alone_keep_the_blocks_and_their_cross_pairs_exact() {
+    let shot = (42, 50);
+    assert_eq!(
+        42 * 96 + 64,
+        rockdem::neighbors::MIN_BLOCK,
+        "the row crosses a block edge"
+    );
+    let (alone, _) = shot_grid(96, shot, rockdem::neighbors::MAX_FAST, 2, false);
+    let (whole, _) = shot_grid(96, shot, 0, 1, false);
+    assert!(alone.contacts.block_pairs.len() > 3, "several blocks");
+    assert!(
+        !alone.contacts.cross_fx.is_empty(),
+        "pairs cross between blocks"
+    );
+    assert!(
+        alone.search.partial_searches > 50,
+        "{}",
+        alone.search.partial_searches
+    );
+    // (69 rebuilds against 246 when written)
+    assert!(alone.search.rebuilds * 3 < whole.search.rebuilds);
+    assert_same_motion(&alone, &whole);
 }
 
 /// A bonded lattice of 128 columns over `blocks` blocks of discs, without
