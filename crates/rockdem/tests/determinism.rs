@@ -73,22 +73,29 @@ fn assert_same_bits(a: &Engine, b: &Engine) {
     assert_same_state_but_the_table(a, b);
 }
 
-/// [`assert_same_bits`] but for which open pairs the two pair tables hold: the
-/// discs, the breaks, the walls and the figures.
-fn assert_same_state_but_the_table(a: &Engine, b: &Engine) {
+/// The discs' positions, velocities, spins and forces and the figures, bit for bit.
+fn assert_same_motion(a: &Engine, b: &Engine) {
     let (pa, pb) = (&a.particles, &b.particles);
     assert_eq!(bits(&pa.x), bits(&pb.x));
     assert_eq!(bits(&pa.y), bits(&pb.y));
     assert_eq!(bits(&pa.vx), bits(&pb.vx));
+    assert_eq!(bits(&pa.vy), bits(&pb.vy));
     assert_eq!(bits(&pa.omega), bits(&pb.omega));
+    assert_eq!(bits(&pa.fx), bits(&pb.fx));
     assert_eq!(bits(&pa.fy), bits(&pb.fy));
+    assert_eq!(a.stats, b.stats);
+}
+
+/// [`assert_same_bits`] but for which open pairs the two pair tables hold: the
+/// discs, the breaks, the walls and the figures.
+fn assert_same_state_but_the_table(a: &Engine, b: &Engine) {
+    assert_same_motion(a, b);
     assert_eq!(a.breaks, b.breaks);
     assert!(!a.breaks.is_empty(), "the test should break bonds");
     assert_eq!(
         a.wall(WallId::Top).fy.to_bits(),
         b.wall(WallId::Top).fy.to_bits()
     );
-    assert_eq!(a.stats, b.stats);
 }
 
 #[test]
@@ -153,6 +160,34 @@ fn the_skin_changes_no_bit() {
 /// square grid fly about with random velocities, a few of them fast enough to
 /// cross their neighbours' skin in a handful of steps, and before every step
 /// every pair whose gap is at most d_crit is in the table the step will use.
+/// Every pair whose gap at the positions and radii `(x, y, r)` is at most `reach`
+/// must be in the engine's pair table (checked by brute force); returns how many
+/// such pairs there are.
+fn assert_table_holds_every_pair_within(
+    e: &Engine,
+    (x, y, r): (&[f64], &[f64], &[f64]),
+    reach: f64,
+) -> usize {
+    let table: std::collections::HashSet<(u32, u32)> = (0..e.contacts.len())
+        .map(|k| (e.contacts.i[k], e.contacts.j[k]))
+        .collect();
+    let mut within = 0;
+    for i in 0..x.len() {
+        for j in i + 1..x.len() {
+            let gap = ((x[i] - x[j]).powi(2) + (y[i] - y[j]).powi(2)).sqrt() - r[i] - r[j];
+            if gap <= reach {
+                within += 1;
+                assert!(
+                    table.contains(&(i as u32, j as u32)),
+                    "pair ({i}, {j}) at gap {gap} is not in the table at step {}",
+                    e.step
+                );
+            }
+        }
+    }
+    within
+}
+
 #[test]
 fn no_pair_comes_within_reach_unseen() {
     use rand::{Rng, SeedableRng};
@@ -193,22 +228,7 @@ fn no_pair_comes_within_reach_unseen() {
         );
         e.step();
         // a rebuild, if any, came first in the step, from these positions
-        let table: std::collections::HashSet<(u32, u32)> = (0..e.contacts.len())
-            .map(|k| (e.contacts.i[k], e.contacts.j[k]))
-            .collect();
-        for i in 0..x.len() {
-            for j in i + 1..x.len() {
-                let gap = ((x[i] - x[j]).powi(2) + (y[i] - y[j]).powi(2)).sqrt() - r[i] - r[j];
-                if gap <= reach {
-                    touching += 1;
-                    assert!(
-                        table.contains(&(i as u32, j as u32)),
-                        "pair ({i}, {j}) at gap {gap} is not in the table at step {}",
-                        e.step
-                    );
-                }
-            }
-        }
+        touching += assert_table_holds_every_pair_within(&e, (&x, &y, &r), reach);
     }
     assert!(touching > 50, "the discs should meet: {touching} contacts");
     assert!(e.search.rebuilds > 50, "{} rebuilds", e.search.rebuilds);
@@ -273,36 +293,10 @@ fn shot_grid(
             continue;
         }
         // a search, if any, came first in the step, from these positions
-        let table: std::collections::HashSet<(u32, u32)> = (0..e.contacts.len())
-            .map(|k| (e.contacts.i[k], e.contacts.j[k]))
-            .collect();
-        for i in 0..x.len() {
-            for j in i + 1..x.len() {
-                let gap = ((x[i] - x[j]).powi(2) + (y[i] - y[j]).powi(2)).sqrt() - r[i] - r[j];
-                if gap <= reach {
-                    touching += 1;
-                    assert!(
-                        table.contains(&(i as u32, j as u32)),
-                        "pair ({i}, {j}) at gap {gap} is not in the table at step {}",
-                        e.step
-                    );
-                }
-            }
-        }
+        touching += assert_table_holds_every_pair_within(&e, (&x, &y, &r), reach);
     }
     assert!(e.fault.is_none(), "{:?}", e.fault);
     (e, touching)
-}
-
-/// Positions, velocities, forces and figures, bit for bit.
-fn assert_same_motion(a: &Engine, b: &Engine) {
-    let (pa, pb) = (&a.particles, &b.particles);
-    assert_eq!(bits(&pa.x), bits(&pb.x));
-    assert_eq!(bits(&pa.y), bits(&pb.y));
-    assert_eq!(bits(&pa.vx), bits(&pb.vx));
-    assert_eq!(bits(&pa.vy), bits(&pb.vy));
-    assert_eq!(bits(&pa.fx), bits(&pb.fx));
-    assert_eq!(a.stats, b.stats);
 }
 
 /// A disc shot through a sample: the one or two fast discs are searched again
