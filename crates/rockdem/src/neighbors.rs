@@ -9,11 +9,10 @@
 //! can come within `d_crit` unseen. Once they do, the discs that moved more than a
 //! quarter of the skin are searched again ([`NeighborSearch::refresh`]): a disc or two
 //! thrown off a failing sample alone, the whole table from a cell grid otherwise. The
-//! state is
-//! carried across a rebuild by merging the two sorted lists. Which pairs beyond
-//! `d_crit` the table also holds changes no force and no sum (the engine's tests check
-//! this bit for bit), so the skin and the searches set the cost of a step, never its
-//! result.
+//! state is carried across a rebuild by merging the two sorted lists. Which pairs
+//! beyond `d_crit` the table also holds changes no force and no sum (the engine's
+//! tests check this bit for bit), so the skin and the searches set the cost of a
+//! step, never its result.
 //!
 //! The particles are cut into blocks of [`block_len`] discs (one block below
 //! [`PARALLEL_MIN`], at most [`MAX_BLOCKS`]). A block owns the pairs whose i it holds, a contiguous run of
@@ -94,7 +93,8 @@ impl Contacts {
     }
 }
 
-/// The search settings and the reference positions of the last rebuild. The
+/// The search settings and each disc's reference position (where it was last
+/// searched: at the last rebuild, or by a partial search since). The
 /// cell grid lives only during a rebuild (18 bytes a disc that a step never
 /// reads).
 #[derive(Debug, Clone, Default)]
@@ -232,15 +232,15 @@ impl NeighborSearch {
     }
 
     /// True when the table must be rebuilt before the next step: the largest and
-    /// the second largest squared displacement since the last rebuild add up to
-    /// more than the skin (`sqrt(max_sq) + sqrt(second_sq) > skin`). Against the
+    /// the second largest squared displacement from the discs' references add up
+    /// to more than the skin (`sqrt(max_sq) + sqrt(second_sq) > skin`). Against the
     /// usual half-skin test on the largest alone, a single fast disc (one thrown
     /// off a failing sample) triggers half as many rebuilds.
     pub fn needs_rebuild(&self, max_sq: f64, second_sq: f64) -> bool {
         max_sq.sqrt() + second_sq.sqrt() > self.skin
     }
 
-    /// Reference positions of the last rebuild.
+    /// Each disc's reference position, where it was last searched.
     pub fn reference(&self) -> (&[f64], &[f64]) {
         (&self.x_ref, &self.y_ref)
     }

@@ -156,10 +156,6 @@ fn the_skin_changes_no_bit() {
     }
 }
 
-/// The rebuild rule never lets a pair come within d_crit unseen: discs of a loose
-/// square grid fly about with random velocities, a few of them fast enough to
-/// cross their neighbours' skin in a handful of steps, and before every step
-/// every pair whose gap is at most d_crit is in the table the step will use.
 /// Every pair whose gap at the positions and radii `(x, y, r)` is at most `reach`
 /// must be in the engine's pair table (checked by brute force); returns how many
 /// such pairs there are.
@@ -188,6 +184,10 @@ fn assert_table_holds_every_pair_within(
     within
 }
 
+/// The rebuild rule never lets a pair come within d_crit unseen: discs of a loose
+/// square grid fly about with random velocities, a few of them fast enough to
+/// cross their neighbours' skin in a handful of steps, and before every step
+/// every pair whose gap is at most d_crit is in the table the step will use.
 #[test]
 fn no_pair_comes_within_reach_unseen() {
     use rand::{Rng, SeedableRng};
