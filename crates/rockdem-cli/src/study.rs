@@ -471,8 +471,12 @@ pub fn run_cases(
             .par_iter()
             .try_for_each(|c| packing(dir, &c.params).map(|_| ()))?;
         // Siblings that differ in mu only run one after another on one thread:
-        // each continues from the branch of the group's first run.
-        groups.par_iter().try_for_each(|group| {
+        // each continues from the branch of the group's first run. Each job takes
+        // the next group when it is free, so at the end at most one group runs
+        // alone. (A parallel iterator over the groups hands each thread a run of
+        // several groups that no other thread can take: in the paper study the
+        // last five groups, 76 s, ran one after another on one core.)
+        each_when_free(groups.len(), |k| {
             let each = |starting: bool| {
                 if starting {
                     running.fetch_add(1, Ordering::SeqCst);
@@ -482,11 +486,33 @@ pub fn run_cases(
                     bar.inc(1);
                 }
             };
-            run_group(dir, group, visuals, record_failures, &each).map(|_| ())
+            run_group(dir, &groups[k], visuals, record_failures, &each).map(|_| ())
         })
     });
     bar.finish();
     result
+}
+
+/// Runs `task(0)` to `task(n - 1)` on every thread of the current rayon pool,
+/// each thread taking the next task whenever it is free, in index order. After
+/// an error no task starts; the first error (by thread) is returned.
+fn each_when_free<E: Send>(
+    n: usize,
+    task: impl Fn(usize) -> Result<(), E> + Sync,
+) -> Result<(), E> {
+    let next = AtomicUsize::new(0);
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let done = rayon::broadcast(|_| loop {
+        let k = next.fetch_add(1, Ordering::SeqCst);
+        if k >= n || stop.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        if let Err(e) = task(k) {
+            stop.store(true, Ordering::SeqCst);
+            return Err(e);
+        }
+    });
+    done.into_iter().collect()
 }
 
 /// Runs the cases of one friction group ([`friction_groups`]) in order on this
@@ -1452,5 +1478,65 @@ pub fn main(args: StudyArgs) -> Result<(), Failure> {
             );
             Ok(())
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::each_when_free;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// The scheduler of the study's groups gives a task to whichever thread is
+    /// free: a first task that waits for all the others to finish holds none of
+    /// them back. (A split of the tasks between the threads would leave those
+    /// behind the first on its thread waiting, and the first task would give up.)
+    #[test]
+    fn each_task_goes_to_a_free_thread() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let n = 8;
+        let finished = AtomicUsize::new(0);
+        let r: Result<(), String> = pool.install(|| {
+            each_when_free(n, |k| {
+                if k == 0 {
+                    let t0 = std::time::Instant::now();
+                    while finished.load(Ordering::SeqCst) < n - 1 {
+                        if t0.elapsed().as_secs() > 20 {
+                            return Err("the other tasks did not run beside task 0".into());
+                        }
+                        std::thread::sleep(std::time::Duration::from_millis(1));
+                    }
+                }
+                finished.fetch_add(1, Ordering::SeqCst);
+                Ok(())
+            })
+        });
+        assert_eq!(r, Ok(()));
+        assert_eq!(finished.load(Ordering::SeqCst), n);
+    }
+
+    /// After a task fails no new one starts, and its error comes back.
+    #[test]
+    fn no_task_starts_after_an_error() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let started = AtomicUsize::new(0);
+        let r: Result<(), usize> = pool.install(|| {
+            each_when_free(1000, |k| {
+                started.fetch_add(1, Ordering::SeqCst);
+                std::thread::sleep(std::time::Duration::from_millis(1));
+                if k == 3 {
+                    Err(k)
+                } else {
+                    Ok(())
+                }
+            })
+        });
+        assert_eq!(r, Err(3));
+        assert!(started.load(Ordering::SeqCst) < 10, "{:?}", started);
     }
 }
