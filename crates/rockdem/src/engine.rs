@@ -801,6 +801,15 @@ fn contact_block<const MEASURE: bool>(
     let mut g = Geometry::default();
     let m = b.i.len();
     let mut k0 = 0;
+    // Rotation and contact damping are type parameters of the chunk: the common
+    // case (neither) carries neither their branches nor their registers.
+    let damped = cfg.damping.model == DampingModel::Contact && cfg.damping.gamma > 0.0;
+    let chunk = match (cfg.rotation, damped) {
+        (false, false) => contact_chunk::<MEASURE, false, false>,
+        (false, true) => contact_chunk::<MEASURE, false, true>,
+        (true, false) => contact_chunk::<MEASURE, true, false>,
+        (true, true) => contact_chunk::<MEASURE, true, true>,
+    };
     // Chunks aligned on the table's pair index. The sums run on through them in
     // pair order, so the force sum (and the force ratio the servo and the settling
     // read) does not depend on where the chunks cut the table, and so not on the
@@ -808,7 +817,7 @@ fn contact_block<const MEASURE: bool>(
     while k0 < m {
         let k1 = ((b.first_pair + k0) / CHUNK + 1) * CHUNK - b.first_pair;
         let k1 = k1.min(m);
-        sums = contact_chunk::<MEASURE>(
+        sums = chunk(
             cfg,
             kin,
             vector,
@@ -867,7 +876,7 @@ impl CrossSlots<'_> {
 
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn contact_chunk<const MEASURE: bool>(
+fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
     cfg: &EngineConfig,
     p: &Kinematics,
     vector: bool,
@@ -884,7 +893,6 @@ fn contact_chunk<const MEASURE: bool>(
 ) -> ContactSums {
     let law = &cfg.law;
     let dt = cfg.dt;
-    let contact_damping = cfg.damping.model == DampingModel::Contact && cfg.damping.gamma > 0.0;
     // the block's sums so far, carried on
     let mut s = before;
     // the per-pair arrays cut to the chunk's length: no bounds checks on them below
@@ -913,7 +921,7 @@ fn contact_chunk<const MEASURE: bool>(
         let (done, touch) = vector_geometry(
             vector,
             p,
-            cfg.rotation,
+            ROTATION,
             &ci[t0..t1],
             &cj[t0..t1],
             &bonded[t0..t1],
@@ -942,7 +950,7 @@ fn contact_chunk<const MEASURE: bool>(
             let dvy = pvy[i] - pvy[j];
             let (li, lj) = (ai - 0.5 * delta, aj - 0.5 * delta);
             let mut vt = dvx * tx + dvy * ty;
-            if cfg.rotation {
+            if ROTATION {
                 vt -= li * pomega[i] + lj * pomega[j];
             }
             g.nx[t] = nx;
@@ -981,7 +989,7 @@ fn contact_chunk<const MEASURE: bool>(
             }
             let (i, j) = (ci[k] as usize, cj[k] as usize);
             let mut f_n = f.f_n;
-            if contact_damping && (f_n != 0.0 || bonded[k]) {
+            if DAMPED && (f_n != 0.0 || bonded[k]) {
                 let k_n = if delta > 0.0 {
                     law.kn_compression
                 } else {
@@ -1001,13 +1009,13 @@ fn contact_chunk<const MEASURE: bool>(
             sfx[il] += f_x;
             sfy[il] += f_y;
             // torques only with rotation: without it no disc turns and no torque is read
-            if cfg.rotation {
+            if ROTATION {
                 stq[il] += -g.li[t] * f.f_t;
             }
             if jl < nb {
                 sfx[jl] -= f_x;
                 sfy[jl] -= f_y;
-                if cfg.rotation {
+                if ROTATION {
                     stq[jl] += -g.lj[t] * f.f_t;
                 }
             } else {

@@ -248,6 +248,55 @@ fn energy_oscillation_shrinks_as_dt_squared() {
     );
 }
 
+/// Contact damping: a head-on collision of two unbonded discs through a normal
+/// spring k and a dashpot of damping ratio zeta, `c = 2 zeta sqrt(m_eff k)`, is a
+/// damped half oscillation of the gap; the discs part with the restitution
+/// coefficient `exp(-pi zeta / sqrt(1 - zeta^2))` (the force is not clipped at
+/// zero, so the contact ends where the overlap does). Checked with and without
+/// rotation, which the contact pass takes as a type parameter like the dashpot.
+#[test]
+fn a_contact_dashpot_gives_the_restitution_of_a_damped_oscillator() {
+    let m: f64 = 1000.0 * std::f64::consts::PI;
+    let omega = (K / (0.5 * m)).sqrt();
+    for rotation in [false, true] {
+        for zeta in [0.0, 0.1, 0.3] {
+            let mut cfg = config(0.5, 0.1, 0.0, rotation);
+            cfg.damping = Damping {
+                model: DampingModel::Contact,
+                gamma: zeta,
+            };
+            cfg.dt = 0.01 / omega;
+            let mut e = pair(2.001, 0.4, false, cfg);
+            e.rebuild_neighbors();
+            let (c, s) = (0.4f64.cos(), 0.4f64.sin());
+            // approach at 1 m/s each, along the line of centres
+            e.particles.vx[0] = c;
+            e.particles.vy[0] = s;
+            e.particles.vx[1] = -c;
+            e.particles.vy[1] = -s;
+            let approach = 2.0;
+            // touch after about 0.0005 s, part about pi / omega later
+            let steps = ((0.001 / approach + 2.0 * std::f64::consts::PI / omega) / cfg.dt) as usize;
+            for _ in 0..steps {
+                e.step();
+            }
+            let p = &e.particles;
+            let (dvx, dvy) = (p.vx[1] - p.vx[0], p.vy[1] - p.vy[0]);
+            let parting = dvx * c + dvy * s;
+            let sideways = -dvx * s + dvy * c;
+            let expect = (-std::f64::consts::PI * zeta / (1.0 - zeta * zeta).sqrt()).exp();
+            let got = parting / approach;
+            assert!(
+                (got - expect).abs() < 0.01 * expect,
+                "zeta {zeta}, rotation {rotation}: restitution {got}, expected {expect}"
+            );
+            assert!(sideways.abs() < 1e-9 * approach, "sideways {sideways}");
+            let gap = ((p.x[1] - p.x[0]).powi(2) + (p.y[1] - p.y[0]).powi(2)).sqrt() - 2.0;
+            assert!(gap > 0.0, "the discs have parted (gap {gap})");
+        }
+    }
+}
+
 /// Static modulus of a bonded triangular lattice: compress it by `strain` between
 /// frictionless platens (no gravity), let it come to rest, and measure.
 /// Returns (E from platen force over sample width, E from the paper's stress, nu),
