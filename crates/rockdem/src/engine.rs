@@ -571,11 +571,19 @@ impl Engine {
             x_ref,
             y_ref,
         };
-        // rotation is a type parameter: its tests leave the loop
-        let chunk: ParticleChunkFn = if cfg.rotation {
-            particle_chunk::<MEASURE, true>
-        } else {
-            particle_chunk::<MEASURE, false>
+        // rotation and the damping model are type parameters: their tests leave
+        // the loop
+        let chunk: ParticleChunkFn = match (cfg.rotation, cfg.damping.model) {
+            (true, DampingModel::Local) => particle_chunk::<MEASURE, true, LOCAL>,
+            (true, DampingModel::Viscous) => particle_chunk::<MEASURE, true, VISCOUS>,
+            (true, DampingModel::Contact | DampingModel::None) => {
+                particle_chunk::<MEASURE, true, UNDAMPED>
+            }
+            (false, DampingModel::Local) => particle_chunk::<MEASURE, false, LOCAL>,
+            (false, DampingModel::Viscous) => particle_chunk::<MEASURE, false, VISCOUS>,
+            (false, DampingModel::Contact | DampingModel::None) => {
+                particle_chunk::<MEASURE, false, UNDAMPED>
+            }
         };
         let work =
             |(k, (((((x, y), (vx, vy)), (fx, fy)), (om, tq)), wxi)): (usize, ParticleSlices)| {
@@ -1151,9 +1159,16 @@ fn sign(v: f64) -> f64 {
     }
 }
 
+/// The particle pass's damping, a type parameter of [`particle_chunk`]: Cundall's
+/// local damping, mass-proportional viscous damping, or none in the pass (the
+/// contact dashpots act in the contact pass).
+const LOCAL: u8 = 0;
+const VISCOUS: u8 = 1;
+const UNDAMPED: u8 = 2;
+
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
-fn particle_chunk<const MEASURE: bool, const ROTATION: bool>(
+fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
     sh: &Shared,
     start: usize,
     x: &mut [f64],
@@ -1277,18 +1292,14 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool>(
 
         let (mut dx_, mut dy_, mut dt_q) = (0.0, 0.0, 0.0);
         let gamma = cfg.damping.gamma;
-        match cfg.damping.model {
-            DampingModel::Local => {
-                dx_ = -gamma * f_x.abs() * sign(vx[k]);
-                dy_ = -gamma * f_y.abs() * sign(vy[k]);
-                dt_q = -gamma * tq.abs() * sign(omega[k]);
-            }
-            DampingModel::Viscous => {
-                dx_ = -gamma * m * vx[k];
-                dy_ = -gamma * m * vy[k];
-                dt_q = -gamma * omega[k] / inv_inertia[k];
-            }
-            DampingModel::Contact | DampingModel::None => {}
+        if DAMPING == LOCAL {
+            dx_ = -gamma * f_x.abs() * sign(vx[k]);
+            dy_ = -gamma * f_y.abs() * sign(vy[k]);
+            dt_q = -gamma * tq.abs() * sign(omega[k]);
+        } else if DAMPING == VISCOUS {
+            dx_ = -gamma * m * vx[k];
+            dy_ = -gamma * m * vy[k];
+            dt_q = -gamma * omega[k] / inv_inertia[k];
         }
         let im = inv_mass[k];
         vx[k] += dt * (f_x + dx_) * im;
