@@ -573,17 +573,10 @@ impl Engine {
         };
         // rotation and the damping model are type parameters: their tests leave
         // the loop
-        let chunk: ParticleChunkFn = match (cfg.rotation, cfg.damping.model) {
-            (true, DampingModel::Local) => particle_chunk::<MEASURE, true, LOCAL>,
-            (true, DampingModel::Viscous) => particle_chunk::<MEASURE, true, VISCOUS>,
-            (true, DampingModel::Contact | DampingModel::None) => {
-                particle_chunk::<MEASURE, true, UNDAMPED>
-            }
-            (false, DampingModel::Local) => particle_chunk::<MEASURE, false, LOCAL>,
-            (false, DampingModel::Viscous) => particle_chunk::<MEASURE, false, VISCOUS>,
-            (false, DampingModel::Contact | DampingModel::None) => {
-                particle_chunk::<MEASURE, false, UNDAMPED>
-            }
+        let chunk = if cfg.rotation {
+            particle_chunk_for::<MEASURE, true>(cfg.damping.model)
+        } else {
+            particle_chunk_for::<MEASURE, false>(cfg.damping.model)
         };
         let work =
             |(k, (((((x, y), (vx, vy)), (fx, fy)), (om, tq)), wxi)): (usize, ParticleSlices)| {
@@ -1165,6 +1158,17 @@ fn sign(v: f64) -> f64 {
 const LOCAL: u8 = 0;
 const VISCOUS: u8 = 1;
 const UNDAMPED: u8 = 2;
+
+/// [`particle_chunk`] for this damping model.
+fn particle_chunk_for<const MEASURE: bool, const ROTATION: bool>(
+    model: DampingModel,
+) -> ParticleChunkFn {
+    match model {
+        DampingModel::Local => particle_chunk::<MEASURE, ROTATION, LOCAL>,
+        DampingModel::Viscous => particle_chunk::<MEASURE, ROTATION, VISCOUS>,
+        DampingModel::Contact | DampingModel::None => particle_chunk::<MEASURE, ROTATION, UNDAMPED>,
+    }
+}
 
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
