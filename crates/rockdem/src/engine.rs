@@ -216,10 +216,12 @@ pub struct Engine {
     /// Work done on the particles by the moving walls since the start, J.
     wall_work: f64,
     needs_rebuild: bool,
-    /// The contact law's geometry four pairs at a time (AVX2), on when the CPU
-    /// has it (where it has not, the scalar loop runs whatever this says). The
-    /// results are the same bits either way; tests switch it off to show that.
-    pub vector_geometry: bool,
+    /// Pairs at a time in the contact law's geometry, and discs at a time in the
+    /// particle pass: 8 (AVX-512: both passes), 4 (AVX2: the geometry) or 1 (the
+    /// scalar loops). It starts at the widest this CPU has, and a wider setting
+    /// than the CPU has runs the widest it has. The results are the same bits
+    /// whatever it says; tests lower it to show that.
+    pub vector_lanes: usize,
     contact_sums: Vec<ContactSums>,
     particle_sums: Vec<ParticleSums>,
 }
@@ -275,7 +277,7 @@ impl Engine {
             fault: None,
             friction_step: None,
             needs_rebuild: true,
-            vector_geometry: vector_geometry_available(),
+            vector_lanes: vector_lanes_available(),
             contact_sums: Vec::new(),
             particle_sums: Vec::new(),
         }
@@ -500,8 +502,8 @@ impl Engine {
             (&mut p.fx, &mut p.fy, &mut p.torque),
             c,
         );
-        let vector = self.vector_geometry;
-        let work = |b: Block| contact_block::<MEASURE>(cfg, &kin, vector, b);
+        let lanes = self.vector_lanes;
+        let work = |b: Block| contact_block::<MEASURE>(cfg, &kin, lanes, b);
         self.contact_sums.clear();
         if blocks.len() > 1 && rayon::current_num_threads() > 1 {
             blocks
@@ -570,6 +572,7 @@ impl Engine {
             inv_inertia: &pp.inv_inertia,
             x_ref,
             y_ref,
+            lanes: self.vector_lanes,
         };
         // rotation and the damping model are type parameters: their tests leave
         // the loop
@@ -787,7 +790,7 @@ fn split_blocks<'a>(
 fn contact_block<const MEASURE: bool>(
     cfg: &EngineConfig,
     kin: &Kinematics,
-    vector: bool,
+    lanes: usize,
     b: Block,
 ) -> ContactSums {
     let mut out = b.out;
@@ -821,7 +824,7 @@ fn contact_block<const MEASURE: bool>(
         sums = chunk(
             cfg,
             kin,
-            vector,
+            lanes,
             &b.i[k0..k1],
             &b.j[k0..k1],
             &mut b.bonded[k0..k1],
@@ -880,7 +883,7 @@ impl CrossSlots<'_> {
 fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
     cfg: &EngineConfig,
     p: &Kinematics,
-    vector: bool,
+    lanes: usize,
     ci: &[u32],
     cj: &[u32],
     bonded: &mut [bool],
@@ -920,7 +923,7 @@ fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
         // With AVX2, four pairs at a time, the same operations in each lane; the
         // scalar loop does the rest of the tile.
         let (done, touch) = vector_geometry(
-            vector,
+            lanes,
             p,
             ROTATION,
             &ci[t0..t1],
@@ -1038,23 +1041,26 @@ fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
     s
 }
 
-/// True when this CPU runs the geometry four pairs at a time.
-fn vector_geometry_available() -> bool {
+/// The widest geometry this CPU runs: 8 pairs at a time with AVX-512, 4 with
+/// AVX2, else 1.
+fn vector_lanes_available() -> usize {
     #[cfg(target_arch = "x86_64")]
     {
-        crate::geometry_x86::available()
+        if crate::geometry_x86::available8() {
+            return 8;
+        }
+        if crate::geometry_x86::available() {
+            return 4;
+        }
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    1
 }
 
-/// The geometry of the tile's first pairs, four at a time, if `vector` (and the
-/// CPU has AVX2): how many it did, and whether an unbonded pair touches.
+/// The geometry of the tile's first pairs, `lanes` at a time (at most the CPU's
+/// widest): how many it did, and whether an unbonded pair touches.
 #[inline]
 fn vector_geometry(
-    vector: bool,
+    lanes: usize,
     p: &Kinematics,
     rotation: bool,
     ci: &[u32],
@@ -1063,7 +1069,7 @@ fn vector_geometry(
     g: &mut Geometry,
 ) -> (usize, bool) {
     #[cfg(target_arch = "x86_64")]
-    if vector && crate::geometry_x86::available() {
+    if lanes >= 4 && crate::geometry_x86::available() {
         let discs = crate::geometry_x86::Discs {
             x: p.x,
             y: p.y,
@@ -1083,12 +1089,18 @@ fn vector_geometry(
             lj: &mut g.lj,
             a_min: &mut g.a_min,
         };
+        if lanes >= 8 && crate::geometry_x86::available8() {
+            // SAFETY: the CPU has AVX-512F (tested just above, a cached flag)
+            return unsafe {
+                crate::geometry_x86::geometry8(&discs, ci, cj, bonded, rotation, &mut out)
+            };
+        }
         // SAFETY: the CPU has AVX2 (tested just above, a cached flag)
         return unsafe {
             crate::geometry_x86::geometry(&discs, ci, cj, bonded, rotation, &mut out)
         };
     }
-    let _ = (vector, p, rotation, ci, cj, bonded, g);
+    let _ = (lanes, p, rotation, ci, cj, bonded, g);
     (0, false)
 }
 
@@ -1139,6 +1151,8 @@ struct Shared<'a> {
     inv_inertia: &'a [f64],
     x_ref: &'a [f64],
     y_ref: &'a [f64],
+    /// Discs at a time the pass may take ([`Engine::vector_lanes`]).
+    lanes: usize,
 }
 
 #[inline(always)]
@@ -1230,115 +1244,180 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
     // the per-particle sums live in registers, not in `s`, through the loop
     let (mut unbalanced_sum, mut kinetic) = (0.0f64, 0.0f64);
     let (mut max_disp_sq, mut second_disp_sq) = (0.0f64, 0.0f64);
-    for k in 0..n {
-        // the contact pass left the sums of this disc's pairs in its block here;
-        // without rotation no torque is formed (the array stays 0, unread)
-        let (mut f_x, mut f_y) = (fx[k], fy[k]);
-        let mut tq = if ROTATION { torque[k] } else { 0.0 };
-        if cross {
-            let slots = &c.cross_of[cross_start[k] as usize..cross_start[k + 1] as usize];
-            for &slot in slots {
-                let slot = slot as usize;
-                f_x -= cross_fx[slot];
-                f_y -= cross_fy[slot];
-                if ROTATION {
-                    tq += cross_tq[slot];
+    // A loading step's common case eight discs at a time, where the CPU has
+    // AVX-512: the same operations in each lane, the same bits. It stops at each
+    // group of eight in which a disc touches a wall; the loop below takes that
+    // group, then the vector pass goes on.
+    #[cfg(target_arch = "x86_64")]
+    let vector = !MEASURE
+        && !ROTATION
+        && DAMPING == LOCAL
+        && !has_springs
+        && sh.lanes >= crate::motion_x86::LANES
+        && crate::motion_x86::available();
+    #[cfg(target_arch = "x86_64")]
+    let planes = {
+        let mut planes = [(0.0, 0.0, 0.0); WALLS];
+        for (plane, &w) in planes.iter_mut().zip(active) {
+            *plane = (sh.walls[w].nx, sh.walls[w].ny, sh.walls[w].offset);
+        }
+        planes
+    };
+    #[cfg(target_arch = "x86_64")]
+    let planes = &planes[..active.len()];
+    let mut at = 0;
+    while at < n {
+        let (from, to) = {
+            #[cfg(target_arch = "x86_64")]
+            if vector {
+                let mut sums = crate::motion_x86::Sums {
+                    kinetic,
+                    max_disp_sq,
+                    second_disp_sq,
+                };
+                let mut chunk = crate::motion_x86::Chunk {
+                    x: &mut x[..],
+                    y: &mut y[..],
+                    vx: &mut vx[..],
+                    vy: &mut vy[..],
+                    fx: &fx[..],
+                    fy: &mut fy[..],
+                    radius,
+                    mass,
+                    inv_mass,
+                    x_ref,
+                    y_ref,
+                    cross_start,
+                };
+                let k = crate::motion_x86::Constants {
+                    dt,
+                    g: cfg.g,
+                    gamma: cfg.damping.gamma,
+                };
+                // SAFETY: the CPU has AVX-512F (tested above, a cached flag)
+                let stop = unsafe {
+                    crate::motion_x86::local_damped(&mut chunk, at, planes, &k, &mut sums)
+                };
+                (kinetic, max_disp_sq, second_disp_sq) =
+                    (sums.kinetic, sums.max_disp_sq, sums.second_disp_sq);
+                (stop, (stop + crate::motion_x86::LANES).min(n))
+            } else {
+                (at, n)
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            (at, n)
+        };
+        at = to;
+        for k in from..to {
+            // the contact pass left the sums of this disc's pairs in its block here;
+            // without rotation no torque is formed (the array stays 0, unread)
+            let (mut f_x, mut f_y) = (fx[k], fy[k]);
+            let mut tq = if ROTATION { torque[k] } else { 0.0 };
+            if cross {
+                let slots = &c.cross_of[cross_start[k] as usize..cross_start[k + 1] as usize];
+                for &slot in slots {
+                    let slot = slot as usize;
+                    f_x -= cross_fx[slot];
+                    f_y -= cross_fy[slot];
+                    if ROTATION {
+                        tq += cross_tq[slot];
+                    }
                 }
             }
-        }
-        let a = radius[k];
-        for &w in active {
-            let wall = &sh.walls[w];
-            let delta = a - wall.distance(x[k], y[k]);
-            let xi = if has_springs {
-                &mut wall_xi[k * WALLS + w]
-            } else {
-                no_spring = 0.0;
-                &mut no_spring
-            };
-            if delta <= 0.0 {
-                *xi = 0.0;
-                continue;
+            let a = radius[k];
+            for &w in active {
+                let wall = &sh.walls[w];
+                let delta = a - wall.distance(x[k], y[k]);
+                let xi = if has_springs {
+                    &mut wall_xi[k * WALLS + w]
+                } else {
+                    no_spring = 0.0;
+                    &mut no_spring
+                };
+                if delta <= 0.0 {
+                    *xi = 0.0;
+                    continue;
+                }
+                let (tx, ty) = (-wall.ny, wall.nx);
+                let (wvx, wvy) = wall.velocity();
+                let mut vt = (vx[k] - wvx) * tx + (vy[k] - wvy) * ty;
+                let l = a - 0.5 * delta;
+                if ROTATION {
+                    vt -= l * omega[k];
+                }
+                let (f_n, f_t) = wall_force(cfg.k_wall, cfg.law.kt, cfg.mu_wall, xi, delta, vt, dt);
+                let (wfx, wfy) = (f_n * wall.nx + f_t * tx, f_n * wall.ny + f_t * ty);
+                f_x += wfx;
+                f_y += wfy;
+                if ROTATION {
+                    tq -= l * f_t;
+                }
+                s.wall_fx[w] -= wfx;
+                s.wall_fy[w] -= wfy;
+                s.wall_touching[w] += 1;
+                s.wall_contacts += 1;
+                s.max_wall_overlap_ratio = s.max_wall_overlap_ratio.max(delta / a);
+                if MEASURE {
+                    s.wall_force_sum += (f_n * f_n + f_t * f_t).sqrt();
+                }
             }
-            let (tx, ty) = (-wall.ny, wall.nx);
-            let (wvx, wvy) = wall.velocity();
-            let mut vt = (vx[k] - wvx) * tx + (vy[k] - wvy) * ty;
-            let l = a - 0.5 * delta;
+            let m = mass[k];
+            f_y -= m * cfg.g;
+            fx[k] = f_x;
+            fy[k] = f_y;
             if ROTATION {
-                vt -= l * omega[k];
+                torque[k] = tq;
             }
-            let (f_n, f_t) = wall_force(cfg.k_wall, cfg.law.kt, cfg.mu_wall, xi, delta, vt, dt);
-            let (wfx, wfy) = (f_n * wall.nx + f_t * tx, f_n * wall.ny + f_t * ty);
-            f_x += wfx;
-            f_y += wfy;
-            if ROTATION {
-                tq -= l * f_t;
-            }
-            s.wall_fx[w] -= wfx;
-            s.wall_fy[w] -= wfy;
-            s.wall_touching[w] += 1;
-            s.wall_contacts += 1;
-            s.max_wall_overlap_ratio = s.max_wall_overlap_ratio.max(delta / a);
             if MEASURE {
-                s.wall_force_sum += (f_n * f_n + f_t * f_t).sqrt();
+                unbalanced_sum += (f_x * f_x + f_y * f_y).sqrt();
             }
-        }
-        let m = mass[k];
-        f_y -= m * cfg.g;
-        fx[k] = f_x;
-        fy[k] = f_y;
-        if ROTATION {
-            torque[k] = tq;
-        }
-        if MEASURE {
-            unbalanced_sum += (f_x * f_x + f_y * f_y).sqrt();
-        }
 
-        let (mut dx_, mut dy_, mut dt_q) = (0.0, 0.0, 0.0);
-        let gamma = cfg.damping.gamma;
-        if DAMPING == LOCAL {
-            dx_ = -gamma * f_x.abs() * sign(vx[k]);
-            dy_ = -gamma * f_y.abs() * sign(vy[k]);
-            dt_q = -gamma * tq.abs() * sign(omega[k]);
-        } else if DAMPING == VISCOUS {
-            dx_ = -gamma * m * vx[k];
-            dy_ = -gamma * m * vy[k];
-            dt_q = -gamma * omega[k] / inv_inertia[k];
+            let (mut dx_, mut dy_, mut dt_q) = (0.0, 0.0, 0.0);
+            let gamma = cfg.damping.gamma;
+            if DAMPING == LOCAL {
+                dx_ = -gamma * f_x.abs() * sign(vx[k]);
+                dy_ = -gamma * f_y.abs() * sign(vy[k]);
+                dt_q = -gamma * tq.abs() * sign(omega[k]);
+            } else if DAMPING == VISCOUS {
+                dx_ = -gamma * m * vx[k];
+                dy_ = -gamma * m * vy[k];
+                dt_q = -gamma * omega[k] / inv_inertia[k];
+            }
+            let im = inv_mass[k];
+            vx[k] += dt * (f_x + dx_) * im;
+            vy[k] += dt * (f_y + dy_) * im;
+            x[k] += dt * vx[k];
+            y[k] += dt * vy[k];
+            // without rotation omega stays 0 and its energy is exactly 0: skip the division
+            let rot = if ROTATION {
+                omega[k] += dt * (tq + dt_q) * inv_inertia[k];
+                0.5 * omega[k] * omega[k] / inv_inertia[k]
+            } else {
+                0.0
+            };
+            kinetic += 0.5 * m * (vx[k] * vx[k] + vy[k] * vy[k]) + rot;
+            let (ddx, ddy) = (x[k] - x_ref[k], y[k] - y_ref[k]);
+            // the two largest without a branch (selects, not f64::max, which would
+            // add NaN tests; a NaN is skipped). Branches on "a new maximum" were 9 %
+            // slower on the compression test: the discs come roughly in height order,
+            // so the displacements of the top ones keep setting new records.
+            let disp_sq = ddx * ddx + ddy * ddy;
+            let low = if disp_sq > max_disp_sq {
+                max_disp_sq
+            } else {
+                disp_sq
+            };
+            max_disp_sq = if disp_sq > max_disp_sq {
+                disp_sq
+            } else {
+                max_disp_sq
+            };
+            second_disp_sq = if low > second_disp_sq {
+                low
+            } else {
+                second_disp_sq
+            };
         }
-        let im = inv_mass[k];
-        vx[k] += dt * (f_x + dx_) * im;
-        vy[k] += dt * (f_y + dy_) * im;
-        x[k] += dt * vx[k];
-        y[k] += dt * vy[k];
-        // without rotation omega stays 0 and its energy is exactly 0: skip the division
-        let rot = if ROTATION {
-            omega[k] += dt * (tq + dt_q) * inv_inertia[k];
-            0.5 * omega[k] * omega[k] / inv_inertia[k]
-        } else {
-            0.0
-        };
-        kinetic += 0.5 * m * (vx[k] * vx[k] + vy[k] * vy[k]) + rot;
-        let (ddx, ddy) = (x[k] - x_ref[k], y[k] - y_ref[k]);
-        // the two largest without a branch (selects, not f64::max, which would
-        // add NaN tests; a NaN is skipped). Branches on "a new maximum" were 9 %
-        // slower on the compression test: the discs come roughly in height order,
-        // so the displacements of the top ones keep setting new records.
-        let disp_sq = ddx * ddx + ddy * ddy;
-        let low = if disp_sq > max_disp_sq {
-            max_disp_sq
-        } else {
-            disp_sq
-        };
-        max_disp_sq = if disp_sq > max_disp_sq {
-            disp_sq
-        } else {
-            max_disp_sq
-        };
-        second_disp_sq = if low > second_disp_sq {
-            low
-        } else {
-            second_disp_sq
-        };
     }
     s.unbalanced_sum = unbalanced_sum;
     s.kinetic = kinetic;

@@ -150,3 +150,113 @@ pub(crate) unsafe fn geometry(
     }
     (m, touched != 0)
 }
+
+/// True when this CPU runs [`geometry8`].
+pub(crate) fn available8() -> bool {
+    is_x86_feature_detected!("avx512f")
+}
+
+/// [`geometry`] eight pairs at a time, with AVX-512: pairs `0..8 * (ci.len() / 8)`.
+///
+/// # Panics
+/// If a pair's disc index is not below the particle arrays' length.
+///
+/// # Safety
+/// The CPU must have AVX-512F ([`available8`]).
+#[target_feature(enable = "avx512f,avx2")]
+pub(crate) unsafe fn geometry8(
+    p: &Discs,
+    ci: &[u32],
+    cj: &[u32],
+    bonded: &[bool],
+    rotation: bool,
+    out: &mut Out,
+) -> (usize, bool) {
+    let np = p.x.len();
+    assert!(
+        p.y.len() == np
+            && p.vx.len() == np
+            && p.vy.len() == np
+            && p.omega.len() == np
+            && p.radius.len() == np
+            && np <= i32::MAX as usize
+    );
+    let m = ci.len().min(cj.len()).min(bonded.len()).min(out.open.len()) / 8 * 8;
+    for a in [
+        &out.nx, &out.ny, &out.delta, &out.vt, &out.vn, &out.li, &out.lj, &out.a_min,
+    ] {
+        assert!(a.len() >= m);
+    }
+    let (px, py, pvx, pvy) = (p.x.as_ptr(), p.y.as_ptr(), p.vx.as_ptr(), p.vy.as_ptr());
+    let (pom, prad) = (p.omega.as_ptr(), p.radius.as_ptr());
+    let last = _mm256_set1_epi32(np.saturating_sub(1) as i32);
+    let half = _mm512_set1_pd(0.5);
+    let sign = _mm512_set1_epi64(i64::MIN);
+    let zero = _mm512_setzero_si512();
+    let mut touched = 0u8;
+    let mut t = 0;
+    while t < m {
+        let vi = _mm256_loadu_si256(ci.as_ptr().add(t) as *const __m256i);
+        let vj = _mm256_loadu_si256(cj.as_ptr().add(t) as *const __m256i);
+        let top = _mm256_max_epu32(vi, vj);
+        let ok = _mm256_cmpeq_epi32(_mm256_min_epu32(top, last), top);
+        if np == 0 || _mm256_movemask_epi8(ok) != -1 {
+            let k = (0..8)
+                .map(|q| t + q)
+                .find(|&k| ci[k] as usize >= np || cj[k] as usize >= np)
+                .unwrap_or(t);
+            panic!("pair ({}, {}) out of range", ci[k], cj[k]);
+        }
+        let xi = _mm512_i32gather_pd::<8>(vi, px);
+        let xj = _mm512_i32gather_pd::<8>(vj, px);
+        let yi = _mm512_i32gather_pd::<8>(vi, py);
+        let yj = _mm512_i32gather_pd::<8>(vj, py);
+        let ai = _mm512_i32gather_pd::<8>(vi, prad);
+        let aj = _mm512_i32gather_pd::<8>(vj, prad);
+        let dx = _mm512_sub_pd(xi, xj);
+        let dy = _mm512_sub_pd(yi, yj);
+        let d2 = _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy));
+        let sum = _mm512_add_pd(ai, aj);
+        let sum2 = _mm512_mul_pd(sum, sum);
+        let flags = _mm_loadl_epi64(bonded.as_ptr().add(t) as *const __m128i);
+        let unbonded = _mm512_cmpeq_epi64_mask(_mm512_cvtepu8_epi64(flags), zero);
+        let open = unbonded & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(d2, sum2);
+        touched |= unbonded & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(d2, sum2);
+        for q in 0..8 {
+            out.open[t + q] = open >> q & 1 != 0;
+        }
+        let d = _mm512_sqrt_pd(d2);
+        let nx = _mm512_div_pd(dx, d);
+        let ny = _mm512_div_pd(dy, d);
+        let tx = _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(ny), sign));
+        let delta = _mm512_sub_pd(sum, d);
+        let vxi = _mm512_i32gather_pd::<8>(vi, pvx);
+        let vxj = _mm512_i32gather_pd::<8>(vj, pvx);
+        let vyi = _mm512_i32gather_pd::<8>(vi, pvy);
+        let vyj = _mm512_i32gather_pd::<8>(vj, pvy);
+        let dvx = _mm512_sub_pd(vxi, vxj);
+        let dvy = _mm512_sub_pd(vyi, vyj);
+        let hd = _mm512_mul_pd(half, delta);
+        let li = _mm512_sub_pd(ai, hd);
+        let lj = _mm512_sub_pd(aj, hd);
+        let mut vt = _mm512_add_pd(_mm512_mul_pd(dvx, tx), _mm512_mul_pd(dvy, nx));
+        if rotation {
+            let oi = _mm512_i32gather_pd::<8>(vi, pom);
+            let oj = _mm512_i32gather_pd::<8>(vj, pom);
+            let spin = _mm512_add_pd(_mm512_mul_pd(li, oi), _mm512_mul_pd(lj, oj));
+            vt = _mm512_sub_pd(vt, spin);
+        }
+        let vn = _mm512_add_pd(_mm512_mul_pd(dvx, nx), _mm512_mul_pd(dvy, ny));
+        let a_min = _mm512_min_pd(ai, aj);
+        _mm512_storeu_pd(out.nx.as_mut_ptr().add(t), nx);
+        _mm512_storeu_pd(out.ny.as_mut_ptr().add(t), ny);
+        _mm512_storeu_pd(out.delta.as_mut_ptr().add(t), delta);
+        _mm512_storeu_pd(out.vt.as_mut_ptr().add(t), vt);
+        _mm512_storeu_pd(out.vn.as_mut_ptr().add(t), vn);
+        _mm512_storeu_pd(out.li.as_mut_ptr().add(t), li);
+        _mm512_storeu_pd(out.lj.as_mut_ptr().add(t), lj);
+        _mm512_storeu_pd(out.a_min.as_mut_ptr().add(t), a_min);
+        t += 8;
+    }
+    (m, touched != 0)
+}

@@ -12,6 +12,8 @@ pub mod contact;
 pub mod engine;
 #[cfg(target_arch = "x86_64")]
 mod geometry_x86;
+#[cfg(target_arch = "x86_64")]
+mod motion_x86;
 pub mod neighbors;
 pub mod params;
 pub mod particles;

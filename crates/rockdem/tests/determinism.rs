@@ -13,12 +13,15 @@ fn bits(v: &[f64]) -> Vec<u64> {
 /// pairs crossing between them), loaded hard enough to break bonds, stepped on
 /// `threads` threads.
 fn loaded_lattice(threads: usize) -> Engine {
-    loaded_lattice_with(threads, true, |_| {})
+    loaded_lattice_with(threads, WIDEST, |_| {})
 }
 
-/// [`loaded_lattice`] with or without the vector geometry; `tweak` changes its
-/// parameters first.
-fn loaded_lattice_with(threads: usize, vector: bool, tweak: impl FnOnce(&mut Params)) -> Engine {
+/// As many pairs at a time as the CPU's widest geometry takes.
+const WIDEST: usize = 8;
+
+/// [`loaded_lattice`] with the geometry `lanes` pairs at a time (at most the
+/// CPU's widest; 1 is the scalar loop); `tweak` changes its parameters first.
+fn loaded_lattice_with(threads: usize, lanes: usize, tweak: impl FnOnce(&mut Params)) -> Engine {
     let mut p = Params::default();
     p.sample.kind = SampleKind::Triangular;
     p.sample.columns = 100;
@@ -38,7 +41,7 @@ fn loaded_lattice_with(threads: usize, vector: bool, tweak: impl FnOnce(&mut Par
         Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
         rockdem::sample::test_config(&p),
     );
-    e.vector_geometry &= vector;
+    e.vector_lanes = e.vector_lanes.min(lanes);
     assert!(
         e.particles.len() >= 3 * rockdem::neighbors::MIN_BLOCK,
         "exercise the parallel path with several blocks"
@@ -103,18 +106,30 @@ fn one_and_two_threads_give_the_same_bits() {
     assert_same_bits(&loaded_lattice(1), &loaded_lattice(2));
 }
 
-/// The geometry four pairs at a time (AVX2, where the CPU has it) does each
-/// lane's operations in the scalar order: the same bits, with and without
-/// rotation, through bonds that break and pairs that open and close.
+/// The geometry four pairs at a time (AVX2) and eight at a time (AVX-512), and
+/// the particle pass eight discs at a time (AVX-512, without rotation), where
+/// the CPU has them, do each lane's operations in the scalar order: the same
+/// bits, with and without rotation, through bonds that break and pairs that
+/// open and close. (A 0.1 % change of the damping in the vector particle pass
+/// alone fails this test: it runs that pass.)
 #[test]
 fn the_vector_geometry_gives_the_same_bits_as_the_scalar_loop() {
     for rotation in [true, false] {
-        let scalar = loaded_lattice_with(1, false, |p| p.contact.rotation = rotation);
-        assert!(!scalar.vector_geometry);
-        let vector = loaded_lattice_with(1, true, |p| p.contact.rotation = rotation);
-        #[cfg(target_arch = "x86_64")]
-        assert_eq!(vector.vector_geometry, is_x86_feature_detected!("avx2"));
-        assert_same_bits(&scalar, &vector);
+        let scalar = loaded_lattice_with(1, 1, |p| p.contact.rotation = rotation);
+        assert_eq!(scalar.vector_lanes, 1);
+        for lanes in [4, 8] {
+            let vector = loaded_lattice_with(1, lanes, |p| p.contact.rotation = rotation);
+            #[cfg(target_arch = "x86_64")]
+            {
+                let has = if lanes == 8 {
+                    is_x86_feature_detected!("avx512f")
+                } else {
+                    is_x86_feature_detected!("avx2")
+                };
+                assert_eq!(vector.vector_lanes == lanes, has, "{lanes} lanes");
+            }
+            assert_same_bits(&scalar, &vector);
+        }
     }
 }
 
@@ -126,8 +141,8 @@ fn the_vector_geometry_gives_the_same_bits_as_the_scalar_loop() {
 #[test]
 fn the_skin_changes_no_bit() {
     for threads in [1, 2] {
-        let thin = loaded_lattice_with(threads, true, |p| p.numerics.skin_ratio = 0.05);
-        let thick = loaded_lattice_with(threads, true, |p| p.numerics.skin_ratio = 2.5);
+        let thin = loaded_lattice_with(threads, WIDEST, |p| p.numerics.skin_ratio = 0.05);
+        let thick = loaded_lattice_with(threads, WIDEST, |p| p.numerics.skin_ratio = 2.5);
         assert!(thick.contacts.len() > thin.contacts.len());
         assert!(
             thin.search.rebuilds > thick.search.rebuilds,
