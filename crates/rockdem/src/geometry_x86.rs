@@ -190,6 +190,7 @@ pub(crate) unsafe fn geometry8(
     let (px, py, pvx, pvy) = (p.x.as_ptr(), p.y.as_ptr(), p.vx.as_ptr(), p.vy.as_ptr());
     let (pom, prad) = (p.omega.as_ptr(), p.radius.as_ptr());
     let last = _mm256_set1_epi32(np.saturating_sub(1) as i32);
+    let seven = _mm256_set1_epi32(7);
     let half = _mm512_set1_pd(0.5);
     let sign = _mm512_set1_epi64(i64::MIN);
     let zero = _mm512_setzero_si512();
@@ -207,11 +208,27 @@ pub(crate) unsafe fn geometry8(
                 .unwrap_or(t);
             panic!("pair ({}, {}) out of range", ci[k], cj[k]);
         }
-        let xi = _mm512_i32gather_pd::<8>(vi, px);
+        // The table is sorted by i, so the group's i discs usually lie within
+        // eight of its first: then one load and a lane permute fetch each of
+        // their arrays instead of a gather (the same values; on AMD's Zen 4 a
+        // gather of eight costs several times a load).
+        let i0 = ci[t];
+        let off = _mm256_sub_epi32(vi, _mm256_set1_epi32(i0 as i32));
+        let near = i0 as usize + 8 <= np
+            && _mm256_movemask_epi8(_mm256_cmpeq_epi32(_mm256_min_epu32(off, seven), off)) == -1;
+        let lane = _mm512_cvtepu32_epi64(off);
+        let fetch_i = |base: *const f64| {
+            if near {
+                _mm512_permutexvar_pd(lane, _mm512_loadu_pd(base.add(i0 as usize)))
+            } else {
+                _mm512_i32gather_pd::<8>(vi, base)
+            }
+        };
+        let xi = fetch_i(px);
         let xj = _mm512_i32gather_pd::<8>(vj, px);
-        let yi = _mm512_i32gather_pd::<8>(vi, py);
+        let yi = fetch_i(py);
         let yj = _mm512_i32gather_pd::<8>(vj, py);
-        let ai = _mm512_i32gather_pd::<8>(vi, prad);
+        let ai = fetch_i(prad);
         let aj = _mm512_i32gather_pd::<8>(vj, prad);
         let dx = _mm512_sub_pd(xi, xj);
         let dy = _mm512_sub_pd(yi, yj);
@@ -230,9 +247,9 @@ pub(crate) unsafe fn geometry8(
         let ny = _mm512_div_pd(dy, d);
         let tx = _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(ny), sign));
         let delta = _mm512_sub_pd(sum, d);
-        let vxi = _mm512_i32gather_pd::<8>(vi, pvx);
+        let vxi = fetch_i(pvx);
         let vxj = _mm512_i32gather_pd::<8>(vj, pvx);
-        let vyi = _mm512_i32gather_pd::<8>(vi, pvy);
+        let vyi = fetch_i(pvy);
         let vyj = _mm512_i32gather_pd::<8>(vj, pvy);
         let dvx = _mm512_sub_pd(vxi, vxj);
         let dvy = _mm512_sub_pd(vyi, vyj);
@@ -241,7 +258,7 @@ pub(crate) unsafe fn geometry8(
         let lj = _mm512_sub_pd(aj, hd);
         let mut vt = _mm512_add_pd(_mm512_mul_pd(dvx, tx), _mm512_mul_pd(dvy, nx));
         if rotation {
-            let oi = _mm512_i32gather_pd::<8>(vi, pom);
+            let oi = fetch_i(pom);
             let oj = _mm512_i32gather_pd::<8>(vj, pom);
             let spin = _mm512_add_pd(_mm512_mul_pd(li, oi), _mm512_mul_pd(lj, oj));
             vt = _mm512_sub_pd(vt, spin);
