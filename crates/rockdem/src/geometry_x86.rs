@@ -30,6 +30,46 @@ pub(crate) struct Out<'a> {
     pub a_min: &'a mut [f64],
 }
 
+/// Checks that the particle arrays have one length that 32-bit indices reach
+/// and that every output holds the tile's whole groups of `lanes` pairs;
+/// returns how many pairs those are. The kernels' unchecked accesses rest on it.
+#[inline(always)]
+fn whole_groups(
+    p: &Discs,
+    ci: &[u32],
+    cj: &[u32],
+    bonded: &[bool],
+    out: &Out,
+    lanes: usize,
+) -> usize {
+    let np = p.x.len();
+    assert!(
+        p.y.len() == np
+            && p.vx.len() == np
+            && p.vy.len() == np
+            && p.omega.len() == np
+            && p.radius.len() == np
+            && np <= i32::MAX as usize
+    );
+    let m = ci.len().min(cj.len()).min(bonded.len()).min(out.open.len()) / lanes * lanes;
+    for a in [
+        &out.nx, &out.ny, &out.delta, &out.vt, &out.vn, &out.li, &out.lj, &out.a_min,
+    ] {
+        assert!(a.len() >= m);
+    }
+    m
+}
+
+/// Panics naming the first pair of the group at `t` with an index not below `np`.
+#[cold]
+#[inline(never)]
+fn out_of_range(ci: &[u32], cj: &[u32], t: usize, lanes: usize, np: usize) -> ! {
+    let k = (t..t + lanes)
+        .find(|&k| ci[k] as usize >= np || cj[k] as usize >= np)
+        .unwrap_or(t);
+    panic!("pair ({}, {}) out of range", ci[k], cj[k]);
+}
+
 /// True when this CPU runs [`geometry`].
 pub(crate) fn available() -> bool {
     is_x86_feature_detected!("avx2")
@@ -54,20 +94,7 @@ pub(crate) unsafe fn geometry(
     out: &mut Out,
 ) -> (usize, bool) {
     let np = p.x.len();
-    assert!(
-        p.y.len() == np
-            && p.vx.len() == np
-            && p.vy.len() == np
-            && p.omega.len() == np
-            && p.radius.len() == np
-            && np <= i32::MAX as usize
-    );
-    let m = ci.len().min(cj.len()).min(bonded.len()).min(out.open.len()) / 4 * 4;
-    for a in [
-        &out.nx, &out.ny, &out.delta, &out.vt, &out.vn, &out.li, &out.lj, &out.a_min,
-    ] {
-        assert!(a.len() >= m);
-    }
+    let m = whole_groups(p, ci, cj, bonded, out, 4);
     let (px, py, pvx, pvy) = (p.x.as_ptr(), p.y.as_ptr(), p.vx.as_ptr(), p.vy.as_ptr());
     let (pom, prad) = (p.omega.as_ptr(), p.radius.as_ptr());
     // the largest valid index, for the unsigned range test of four indices
@@ -84,11 +111,7 @@ pub(crate) unsafe fn geometry(
         let top = _mm_max_epu32(vi, vj);
         let ok = _mm_cmpeq_epi32(_mm_min_epu32(top, last), top);
         if np == 0 || _mm_movemask_epi8(ok) != 0xFFFF {
-            let k = (0..4)
-                .map(|q| t + q)
-                .find(|&k| ci[k] as usize >= np || cj[k] as usize >= np)
-                .unwrap_or(t);
-            panic!("pair ({}, {}) out of range", ci[k], cj[k]);
+            out_of_range(ci, cj, t, 4, np);
         }
         let xi = _mm256_i32gather_pd::<8>(px, vi);
         let xj = _mm256_i32gather_pd::<8>(px, vj);
@@ -173,20 +196,7 @@ pub(crate) unsafe fn geometry8(
     out: &mut Out,
 ) -> (usize, bool) {
     let np = p.x.len();
-    assert!(
-        p.y.len() == np
-            && p.vx.len() == np
-            && p.vy.len() == np
-            && p.omega.len() == np
-            && p.radius.len() == np
-            && np <= i32::MAX as usize
-    );
-    let m = ci.len().min(cj.len()).min(bonded.len()).min(out.open.len()) / 8 * 8;
-    for a in [
-        &out.nx, &out.ny, &out.delta, &out.vt, &out.vn, &out.li, &out.lj, &out.a_min,
-    ] {
-        assert!(a.len() >= m);
-    }
+    let m = whole_groups(p, ci, cj, bonded, out, 8);
     let (px, py, pvx, pvy) = (p.x.as_ptr(), p.y.as_ptr(), p.vx.as_ptr(), p.vy.as_ptr());
     let (pom, prad) = (p.omega.as_ptr(), p.radius.as_ptr());
     let last = _mm256_set1_epi32(np.saturating_sub(1) as i32);
@@ -202,11 +212,7 @@ pub(crate) unsafe fn geometry8(
         let top = _mm256_max_epu32(vi, vj);
         let ok = _mm256_cmpeq_epi32(_mm256_min_epu32(top, last), top);
         if np == 0 || _mm256_movemask_epi8(ok) != -1 {
-            let k = (0..8)
-                .map(|q| t + q)
-                .find(|&k| ci[k] as usize >= np || cj[k] as usize >= np)
-                .unwrap_or(t);
-            panic!("pair ({}, {}) out of range", ci[k], cj[k]);
+            out_of_range(ci, cj, t, 8, np);
         }
         // The table is sorted by i, so the group's i discs usually lie within
         // eight of its first: then one load and a lane permute fetch each of
