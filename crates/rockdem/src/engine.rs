@@ -920,8 +920,8 @@ fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
         // pair depends on another, so the long chain of each (square root,
         // division) overlaps with the next ones'. Open pairs are computed too and
         // not used: cheaper than a branch that a deposit would mispredict.
-        // With AVX2, four pairs at a time, the same operations in each lane; the
-        // scalar loop does the rest of the tile.
+        // With AVX2 four pairs at a time, with AVX-512 eight, the same operations
+        // in each lane; the scalar loop does the rest of the tile.
         let (done, touch) = vector_geometry(
             lanes,
             p,
@@ -1246,8 +1246,8 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
     let (mut max_disp_sq, mut second_disp_sq) = (0.0f64, 0.0f64);
     // A loading step's common case eight discs at a time, where the CPU has
     // AVX-512: the same operations in each lane, the same bits. It stops at each
-    // group of eight in which a disc touches a wall; the loop below takes that
-    // group, then the vector pass goes on.
+    // group of eight in which a disc touches a wall or has cross slots; the loop
+    // below takes that group, then the vector pass goes on.
     #[cfg(target_arch = "x86_64")]
     let vector = !MEASURE
         && !ROTATION

@@ -1,9 +1,11 @@
-//! The geometry pass of the contact law four pairs at a time, with AVX2.
+//! The geometry pass of the contact law four pairs at a time with AVX2
+//! ([`geometry`]), eight at a time with AVX-512 ([`geometry8`]).
 //!
 //! Each lane does exactly the scalar pass's operations in the scalar pass's
 //! order (IEEE additions, multiplications, divisions and square roots, no fused
 //! multiply-add), so the results are the same bits: only the instructions
-//! differ. The discs of four pairs are fetched with gathers.
+//! differ. The discs are fetched with gathers, but for the i discs of eight
+//! pairs that lie within eight of the first: one load and a lane permute.
 
 use std::arch::x86_64::*;
 
