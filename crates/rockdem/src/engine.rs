@@ -878,9 +878,71 @@ impl CrossSlots<'_> {
     }
 }
 
+/// The contact law over one chunk's pairs ([`contact_chunk_body`]). Where the CPU
+/// has AVX2 the body is compiled for it: the same source and the same IEEE
+/// operations (no fused multiply-add), in three-operand VEX instructions that
+/// need no register copies, about a tenth fewer instructions in the law loop.
 #[allow(clippy::too_many_arguments)]
 #[inline(never)]
 fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
+    cfg: &EngineConfig,
+    p: &Kinematics,
+    lanes: usize,
+    ci: &[u32],
+    cj: &[u32],
+    bonded: &mut [bool],
+    xi: &mut [f64],
+    fx: &mut [f64],
+    fy: &mut [f64],
+    broke: &mut [u8],
+    out: &mut Accumulator,
+    g: &mut Geometry,
+    before: ContactSums,
+) -> ContactSums {
+    #[cfg(target_arch = "x86_64")]
+    if lanes >= 4 && crate::geometry_x86::available() {
+        // SAFETY: the CPU has AVX2 (tested just above, a cached flag)
+        return unsafe {
+            contact_chunk_avx2::<MEASURE, ROTATION, DAMPED>(
+                cfg, p, lanes, ci, cj, bonded, xi, fx, fy, broke, out, g, before,
+            )
+        };
+    }
+    contact_chunk_body::<MEASURE, ROTATION, DAMPED>(
+        cfg, p, lanes, ci, cj, bonded, xi, fx, fy, broke, out, g, before,
+    )
+}
+
+/// [`contact_chunk_body`] compiled for AVX2.
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx2")]
+unsafe fn contact_chunk_avx2<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
+    cfg: &EngineConfig,
+    p: &Kinematics,
+    lanes: usize,
+    ci: &[u32],
+    cj: &[u32],
+    bonded: &mut [bool],
+    xi: &mut [f64],
+    fx: &mut [f64],
+    fy: &mut [f64],
+    broke: &mut [u8],
+    out: &mut Accumulator,
+    g: &mut Geometry,
+    before: ContactSums,
+) -> ContactSums {
+    contact_chunk_body::<MEASURE, ROTATION, DAMPED>(
+        cfg, p, lanes, ci, cj, bonded, xi, fx, fy, broke, out, g, before,
+    )
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
     cfg: &EngineConfig,
     p: &Kinematics,
     lanes: usize,
@@ -926,6 +988,7 @@ fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
             lanes,
             p,
             ROTATION,
+            DAMPED,
             &ci[t0..t1],
             &cj[t0..t1],
             &bonded[t0..t1],
@@ -961,9 +1024,15 @@ fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
             g.ny[t] = ny;
             g.delta[t] = delta;
             g.vt[t] = vt;
-            g.vn[t] = dvx * nx + dvy * ny;
-            g.li[t] = li;
-            g.lj[t] = lj;
+            // the normal velocity for the dashpot and the lever arms for the
+            // torques only: without them nothing reads these
+            if DAMPED {
+                g.vn[t] = dvx * nx + dvy * ny;
+            }
+            if ROTATION {
+                g.li[t] = li;
+                g.lj[t] = lj;
+            }
             g.a_min[t] = ai.min(aj);
         }
         // Pass 2, the law, in pair order.
@@ -1023,7 +1092,8 @@ fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
                     stq[jl] += -g.lj[t] * f.f_t;
                 }
             } else {
-                out.cross.push(f_x, f_y, -g.lj[t] * f.f_t);
+                let torque = if ROTATION { -g.lj[t] * f.f_t } else { 0.0 };
+                out.cross.push(f_x, f_y, torque);
             }
             if MEASURE && (f_n != 0.0 || f.f_t != 0.0) {
                 s.loaded += 1;
@@ -1063,6 +1133,7 @@ fn vector_geometry(
     lanes: usize,
     p: &Kinematics,
     rotation: bool,
+    normal_velocity: bool,
     ci: &[u32],
     cj: &[u32],
     bonded: &[bool],
@@ -1092,15 +1163,31 @@ fn vector_geometry(
         if lanes >= 8 && crate::geometry_x86::available8() {
             // SAFETY: the CPU has AVX-512F (tested just above, a cached flag)
             return unsafe {
-                crate::geometry_x86::geometry8(&discs, ci, cj, bonded, rotation, &mut out)
+                crate::geometry_x86::geometry8(
+                    &discs,
+                    ci,
+                    cj,
+                    bonded,
+                    rotation,
+                    normal_velocity,
+                    &mut out,
+                )
             };
         }
         // SAFETY: the CPU has AVX2 (tested just above, a cached flag)
         return unsafe {
-            crate::geometry_x86::geometry(&discs, ci, cj, bonded, rotation, &mut out)
+            crate::geometry_x86::geometry(
+                &discs,
+                ci,
+                cj,
+                bonded,
+                rotation,
+                normal_velocity,
+                &mut out,
+            )
         };
     }
-    let _ = (lanes, p, rotation, ci, cj, bonded, g);
+    let _ = (lanes, p, rotation, normal_velocity, ci, cj, bonded, g);
     (0, false)
 }
 

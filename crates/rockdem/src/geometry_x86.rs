@@ -72,6 +72,38 @@ fn out_of_range(ci: &[u32], cj: &[u32], t: usize, lanes: usize, np: usize) -> ! 
     panic!("pair ({}, {}) out of range", ci[k], cj[k]);
 }
 
+/// Byte `q` of `SPREAD[m]` is bit `q` of `m`: eight open flags as eight bools.
+const SPREAD: [u64; 256] = {
+    let mut t = [0u64; 256];
+    let mut m = 0;
+    while m < 256 {
+        let mut q = 0;
+        while q < 8 {
+            t[m] |= ((m as u64 >> q) & 1) << (8 * q);
+            q += 1;
+        }
+        m += 1;
+    }
+    t
+};
+
+/// Writes the `lanes` (4 or 8) open flags of the group at `t`, bit `q` of `bits`
+/// for pair `t + q`, with one store instead of one per pair.
+#[inline(always)]
+fn store_open(open: &mut [bool], t: usize, bits: u8, lanes: usize) {
+    let word = SPREAD[bits as usize];
+    let dst = &mut open[t..t + lanes];
+    // SAFETY: `dst` holds `lanes` bools, and each byte written is 0 or 1, a valid
+    // bool (x86 is little-endian: byte q of the word goes to pair t + q)
+    unsafe {
+        match lanes {
+            8 => (dst.as_mut_ptr() as *mut u64).write_unaligned(word),
+            4 => (dst.as_mut_ptr() as *mut u32).write_unaligned(word as u32),
+            _ => unreachable!("groups of 4 or 8 pairs"),
+        }
+    }
+}
+
 /// True when this CPU runs [`geometry`].
 pub(crate) fn available() -> bool {
     is_x86_feature_detected!("avx2")
@@ -93,6 +125,7 @@ pub(crate) unsafe fn geometry(
     cj: &[u32],
     bonded: &[bool],
     rotation: bool,
+    normal_velocity: bool,
     out: &mut Out,
 ) -> (usize, bool) {
     let np = p.x.len();
@@ -133,10 +166,7 @@ pub(crate) unsafe fn geometry(
         let open = _mm256_and_pd(unbonded, _mm256_cmp_pd::<_CMP_GE_OQ>(d2, sum2));
         let touch = _mm256_and_pd(unbonded, _mm256_cmp_pd::<_CMP_LT_OQ>(d2, sum2));
         touched |= _mm256_movemask_pd(touch);
-        let open_bits = _mm256_movemask_pd(open);
-        for q in 0..4 {
-            out.open[t + q] = open_bits >> q & 1 != 0;
-        }
+        store_open(out.open, t, _mm256_movemask_pd(open) as u8, 4);
         let d = _mm256_sqrt_pd(d2);
         let nx = _mm256_div_pd(dx, d);
         let ny = _mm256_div_pd(dy, d);
@@ -149,17 +179,18 @@ pub(crate) unsafe fn geometry(
         let vyj = _mm256_i32gather_pd::<8>(pvy, vj);
         let dvx = _mm256_sub_pd(vxi, vxj);
         let dvy = _mm256_sub_pd(vyi, vyj);
-        let hd = _mm256_mul_pd(half, delta);
-        let li = _mm256_sub_pd(ai, hd);
-        let lj = _mm256_sub_pd(aj, hd);
         let mut vt = _mm256_add_pd(_mm256_mul_pd(dvx, tx), _mm256_mul_pd(dvy, nx));
+        // the lever arms only with rotation: nothing else reads them
+        let (mut li, mut lj) = (_mm256_setzero_pd(), _mm256_setzero_pd());
         if rotation {
+            let hd = _mm256_mul_pd(half, delta);
+            li = _mm256_sub_pd(ai, hd);
+            lj = _mm256_sub_pd(aj, hd);
             let oi = _mm256_i32gather_pd::<8>(pom, vi);
             let oj = _mm256_i32gather_pd::<8>(pom, vj);
             let spin = _mm256_add_pd(_mm256_mul_pd(li, oi), _mm256_mul_pd(lj, oj));
             vt = _mm256_sub_pd(vt, spin);
         }
-        let vn = _mm256_add_pd(_mm256_mul_pd(dvx, nx), _mm256_mul_pd(dvy, ny));
         // f64::min(ai, aj) is aj unless ai < aj; so is minpd(ai, aj) (radii are
         // never NaN)
         let a_min = _mm256_min_pd(ai, aj);
@@ -167,9 +198,15 @@ pub(crate) unsafe fn geometry(
         _mm256_storeu_pd(out.ny.as_mut_ptr().add(t), ny);
         _mm256_storeu_pd(out.delta.as_mut_ptr().add(t), delta);
         _mm256_storeu_pd(out.vt.as_mut_ptr().add(t), vt);
-        _mm256_storeu_pd(out.vn.as_mut_ptr().add(t), vn);
-        _mm256_storeu_pd(out.li.as_mut_ptr().add(t), li);
-        _mm256_storeu_pd(out.lj.as_mut_ptr().add(t), lj);
+        // the normal relative velocity only for the contact dashpot, its one reader
+        if normal_velocity {
+            let vn = _mm256_add_pd(_mm256_mul_pd(dvx, nx), _mm256_mul_pd(dvy, ny));
+            _mm256_storeu_pd(out.vn.as_mut_ptr().add(t), vn);
+        }
+        if rotation {
+            _mm256_storeu_pd(out.li.as_mut_ptr().add(t), li);
+            _mm256_storeu_pd(out.lj.as_mut_ptr().add(t), lj);
+        }
         _mm256_storeu_pd(out.a_min.as_mut_ptr().add(t), a_min);
         t += 4;
     }
@@ -179,6 +216,20 @@ pub(crate) unsafe fn geometry(
 /// True when this CPU runs [`geometry8`].
 pub(crate) fn available8() -> bool {
     is_x86_feature_detected!("avx512f")
+}
+
+/// The eight values `base[j[0]], ..., base[j[7]]` in one register, by scalar
+/// loads and inserts.
+///
+/// # Safety
+/// Every `j[q]` must index the array at `base`; the CPU must have AVX-512F.
+#[target_feature(enable = "avx512f,avx2")]
+#[inline]
+unsafe fn load8(base: *const f64, j: &[usize; 8]) -> __m512d {
+    let two = |q: usize| _mm_loadh_pd(_mm_load_sd(base.add(j[q])), base.add(j[q + 1]));
+    let lo = _mm256_insertf128_pd::<1>(_mm256_castpd128_pd256(two(0)), two(2));
+    let hi = _mm256_insertf128_pd::<1>(_mm256_castpd128_pd256(two(4)), two(6));
+    _mm512_insertf64x4::<1>(_mm512_castpd256_pd512(lo), hi)
 }
 
 /// [`geometry`] eight pairs at a time, with AVX-512: pairs `0..8 * (ci.len() / 8)`.
@@ -195,6 +246,7 @@ pub(crate) unsafe fn geometry8(
     cj: &[u32],
     bonded: &[bool],
     rotation: bool,
+    normal_velocity: bool,
     out: &mut Out,
 ) -> (usize, bool) {
     let np = p.x.len();
@@ -225,6 +277,13 @@ pub(crate) unsafe fn geometry8(
         let near = i0 as usize + 8 <= np
             && _mm256_movemask_epi8(_mm256_cmpeq_epi32(_mm256_min_epu32(off, seven), off)) == -1;
         let lane = _mm512_cvtepu32_epi64(off);
+        // The j discs by eight loads each, put together in a register: on Zen 4
+        // that takes half the time of a gather of the same eight values.
+        let mut j = [0usize; 8];
+        for (q, jq) in j.iter_mut().enumerate() {
+            *jq = *cj.get_unchecked(t + q) as usize;
+        }
+        let fetch_j = |base: *const f64| load8(base, &j);
         let fetch_i = |base: *const f64| {
             if near {
                 _mm512_permutexvar_pd(lane, _mm512_loadu_pd(base.add(i0 as usize)))
@@ -233,11 +292,11 @@ pub(crate) unsafe fn geometry8(
             }
         };
         let xi = fetch_i(px);
-        let xj = _mm512_i32gather_pd::<8>(vj, px);
+        let xj = fetch_j(px);
         let yi = fetch_i(py);
-        let yj = _mm512_i32gather_pd::<8>(vj, py);
+        let yj = fetch_j(py);
         let ai = fetch_i(prad);
-        let aj = _mm512_i32gather_pd::<8>(vj, prad);
+        let aj = fetch_j(prad);
         let dx = _mm512_sub_pd(xi, xj);
         let dy = _mm512_sub_pd(yi, yj);
         let d2 = _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy));
@@ -247,39 +306,44 @@ pub(crate) unsafe fn geometry8(
         let unbonded = _mm512_cmpeq_epi64_mask(_mm512_cvtepu8_epi64(flags), zero);
         let open = unbonded & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(d2, sum2);
         touched |= unbonded & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(d2, sum2);
-        for q in 0..8 {
-            out.open[t + q] = open >> q & 1 != 0;
-        }
+        store_open(out.open, t, open, 8);
         let d = _mm512_sqrt_pd(d2);
         let nx = _mm512_div_pd(dx, d);
         let ny = _mm512_div_pd(dy, d);
         let tx = _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(ny), sign));
         let delta = _mm512_sub_pd(sum, d);
         let vxi = fetch_i(pvx);
-        let vxj = _mm512_i32gather_pd::<8>(vj, pvx);
+        let vxj = fetch_j(pvx);
         let vyi = fetch_i(pvy);
-        let vyj = _mm512_i32gather_pd::<8>(vj, pvy);
+        let vyj = fetch_j(pvy);
         let dvx = _mm512_sub_pd(vxi, vxj);
         let dvy = _mm512_sub_pd(vyi, vyj);
-        let hd = _mm512_mul_pd(half, delta);
-        let li = _mm512_sub_pd(ai, hd);
-        let lj = _mm512_sub_pd(aj, hd);
         let mut vt = _mm512_add_pd(_mm512_mul_pd(dvx, tx), _mm512_mul_pd(dvy, nx));
+        // the lever arms only with rotation: nothing else reads them
+        let (mut li, mut lj) = (_mm512_setzero_pd(), _mm512_setzero_pd());
         if rotation {
+            let hd = _mm512_mul_pd(half, delta);
+            li = _mm512_sub_pd(ai, hd);
+            lj = _mm512_sub_pd(aj, hd);
             let oi = fetch_i(pom);
-            let oj = _mm512_i32gather_pd::<8>(vj, pom);
+            let oj = fetch_j(pom);
             let spin = _mm512_add_pd(_mm512_mul_pd(li, oi), _mm512_mul_pd(lj, oj));
             vt = _mm512_sub_pd(vt, spin);
         }
-        let vn = _mm512_add_pd(_mm512_mul_pd(dvx, nx), _mm512_mul_pd(dvy, ny));
         let a_min = _mm512_min_pd(ai, aj);
         _mm512_storeu_pd(out.nx.as_mut_ptr().add(t), nx);
         _mm512_storeu_pd(out.ny.as_mut_ptr().add(t), ny);
         _mm512_storeu_pd(out.delta.as_mut_ptr().add(t), delta);
         _mm512_storeu_pd(out.vt.as_mut_ptr().add(t), vt);
-        _mm512_storeu_pd(out.vn.as_mut_ptr().add(t), vn);
-        _mm512_storeu_pd(out.li.as_mut_ptr().add(t), li);
-        _mm512_storeu_pd(out.lj.as_mut_ptr().add(t), lj);
+        // the normal relative velocity only for the contact dashpot, its one reader
+        if normal_velocity {
+            let vn = _mm512_add_pd(_mm512_mul_pd(dvx, nx), _mm512_mul_pd(dvy, ny));
+            _mm512_storeu_pd(out.vn.as_mut_ptr().add(t), vn);
+        }
+        if rotation {
+            _mm512_storeu_pd(out.li.as_mut_ptr().add(t), li);
+            _mm512_storeu_pd(out.lj.as_mut_ptr().add(t), lj);
+        }
         _mm512_storeu_pd(out.a_min.as_mut_ptr().add(t), a_min);
         t += 8;
     }
