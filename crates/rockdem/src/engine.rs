@@ -1128,6 +1128,7 @@ fn vector_lanes_available() -> usize {
 
 /// The geometry of the tile's first pairs, `lanes` at a time (at most the CPU's
 /// widest): how many it did, and whether an unbonded pair touches.
+#[allow(clippy::too_many_arguments)]
 #[inline]
 fn vector_geometry(
     lanes: usize,
