@@ -984,17 +984,23 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
         // not used: cheaper than a branch that a deposit would mispredict.
         // With AVX2 four pairs at a time, with AVX-512 eight, the same operations
         // in each lane; the scalar loop does the rest of the tile.
-        let (done, touch) = vector_geometry(
+        // With eight lanes the kernel also does the law of the tile's intact
+        // bonds and open pairs, on the steps that neither measure the forces nor
+        // damp the contacts (the law's other cases are this loop's).
+        let vector_law = (!MEASURE && !DAMPED).then(|| (law, dt, &mut xi[t0..t1]));
+        let (done, touch, ratio) = vector_geometry(
             lanes,
             p,
             ROTATION,
             DAMPED,
+            vector_law,
             &ci[t0..t1],
             &cj[t0..t1],
             &bonded[t0..t1],
             g,
         );
         touched |= touch;
+        s.max_overlap_ratio = s.max_overlap_ratio.max(ratio);
         for k in t0 + done..t1 {
             let t = k - t0;
             let (i, j) = (ci[k] as usize, cj[k] as usize);
@@ -1006,6 +1012,8 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
             let sum = ai + aj;
             // open and unbonded: no force
             g.open[t] = !bonded[k] && d2 >= sum * sum;
+            // the law is pass 2's
+            g.ready[t] = false;
             // unbonded and touching: the Coulomb law, which reads mu (here, not in
             // pass 2: there it costs 10 % of the step's instructions, here 1 %)
             touched |= !bonded[k] & (d2 < sum * sum);
@@ -1035,74 +1043,80 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
             }
             g.a_min[t] = ai.min(aj);
         }
-        // Pass 2, the law, in pair order.
+        // Pass 2, the law, in pair order, where the kernel has not done it, and
+        // the sums of every pair's force into its discs.
         for (t, k) in (t0..t1).enumerate() {
-            if g.open[t] {
-                // open, unbonded: no force, spring reset
-                xi[k] = 0.0;
-                if MEASURE {
-                    fx[k] = 0.0;
-                    fy[k] = 0.0;
-                }
-                if cj[k] as usize - first >= nb {
-                    // a cross pair still fills its slot, with nothing
-                    out.cross.push(0.0, 0.0, 0.0);
-                }
-                continue;
-            }
-            let (nx, ny, delta) = (g.nx[t], g.ny[t], g.delta[t]);
-            let (tx, ty) = (-ny, nx);
-            let (f, br) = pair_force(law, &mut bonded[k], &mut xi[k], delta, g.vt[t], dt);
-            if let Some(mode) = br {
-                broke[k] = match mode {
-                    BreakMode::Tensile => 1,
-                    BreakMode::Shear => 2,
-                };
-                s.breaks += 1;
-            }
             let (i, j) = (ci[k] as usize, cj[k] as usize);
-            let mut f_n = f.f_n;
-            if DAMPED && (f_n != 0.0 || bonded[k]) {
-                let k_n = if delta > 0.0 {
-                    law.kn_compression
-                } else {
-                    law.kn_tension
-                };
-                let m_eff = pmass[i] * pmass[j] / (pmass[i] + pmass[j]);
-                f_n -= 2.0 * cfg.damping.gamma * (m_eff * k_n).sqrt() * g.vn[t];
-            }
-            let (f_x, f_y) = (f_n * nx + f.f_t * tx, f_n * ny + f.f_t * ty);
-            // stored only where they are read: after the last step of a run
-            if MEASURE {
-                fx[k] = f_x;
-                fy[k] = f_y;
-            }
+            let (f_x, f_y, f_t) = if g.ready[t] {
+                (g.fx[t], g.fy[t], g.ft[t])
+            } else {
+                if g.open[t] {
+                    // open, unbonded: no force, spring reset
+                    xi[k] = 0.0;
+                    if MEASURE {
+                        fx[k] = 0.0;
+                        fy[k] = 0.0;
+                    }
+                    if j - first >= nb {
+                        // a cross pair still fills its slot, with nothing
+                        out.cross.push(0.0, 0.0, 0.0);
+                    }
+                    continue;
+                }
+                let (nx, ny, delta) = (g.nx[t], g.ny[t], g.delta[t]);
+                let (tx, ty) = (-ny, nx);
+                let (f, br) = pair_force(law, &mut bonded[k], &mut xi[k], delta, g.vt[t], dt);
+                if let Some(mode) = br {
+                    broke[k] = match mode {
+                        BreakMode::Tensile => 1,
+                        BreakMode::Shear => 2,
+                    };
+                    s.breaks += 1;
+                }
+                let mut f_n = f.f_n;
+                if DAMPED && (f_n != 0.0 || bonded[k]) {
+                    let k_n = if delta > 0.0 {
+                        law.kn_compression
+                    } else {
+                        law.kn_tension
+                    };
+                    let m_eff = pmass[i] * pmass[j] / (pmass[i] + pmass[j]);
+                    f_n -= 2.0 * cfg.damping.gamma * (m_eff * k_n).sqrt() * g.vn[t];
+                }
+                let (f_x, f_y) = (f_n * nx + f.f_t * tx, f_n * ny + f.f_t * ty);
+                // stored only where they are read: after the last step of a run
+                if MEASURE {
+                    fx[k] = f_x;
+                    fy[k] = f_y;
+                    if f_n != 0.0 || f.f_t != 0.0 {
+                        s.loaded += 1;
+                        s.force_sum += (f_n * f_n + f.f_t * f.f_t).sqrt();
+                    }
+                }
+                // the largest overlap over the smaller radius, of the pairs in
+                // compression (the kernel's rule for the pairs it does)
+                if delta > 0.0 {
+                    s.max_overlap_ratio = s.max_overlap_ratio.max(delta / g.a_min[t]);
+                }
+                (f_x, f_y, f.f_t)
+            };
             // i is in the block; j is in it too unless the pair crosses into a later one
             let (il, jl) = (i - first, j - first);
             sfx[il] += f_x;
             sfy[il] += f_y;
             // torques only with rotation: without it no disc turns and no torque is read
             if ROTATION {
-                stq[il] += -g.li[t] * f.f_t;
+                stq[il] += -g.li[t] * f_t;
             }
             if jl < nb {
                 sfx[jl] -= f_x;
                 sfy[jl] -= f_y;
                 if ROTATION {
-                    stq[jl] += -g.lj[t] * f.f_t;
+                    stq[jl] += -g.lj[t] * f_t;
                 }
             } else {
-                let torque = if ROTATION { -g.lj[t] * f.f_t } else { 0.0 };
+                let torque = if ROTATION { -g.lj[t] * f_t } else { 0.0 };
                 out.cross.push(f_x, f_y, torque);
-            }
-            if MEASURE && (f_n != 0.0 || f.f_t != 0.0) {
-                s.loaded += 1;
-                s.force_sum += (f_n * f_n + f.f_t * f.f_t).sqrt();
-            }
-            // divide only for a new maximum (rare after the first pairs of a chunk)
-            let a_min = g.a_min[t];
-            if delta > s.max_overlap_ratio * a_min {
-                s.max_overlap_ratio = delta / a_min;
             }
         }
         t0 = t1;
@@ -1127,7 +1141,10 @@ fn vector_lanes_available() -> usize {
 }
 
 /// The geometry of the tile's first pairs, `lanes` at a time (at most the CPU's
-/// widest): how many it did, and whether an unbonded pair touches.
+/// widest): how many it did, whether an unbonded pair touches, and the largest
+/// overlap ratio of the pairs whose law it did too. With eight lanes and `law`
+/// (the law, the time step and the tile's springs) it also applies the law to
+/// the intact bonds and the open pairs, and marks them `ready`.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn vector_geometry(
@@ -1135,14 +1152,16 @@ fn vector_geometry(
     p: &Kinematics,
     rotation: bool,
     normal_velocity: bool,
+    law: Option<(&Law, f64, &mut [f64])>,
     ci: &[u32],
     cj: &[u32],
     bonded: &[bool],
     g: &mut Geometry,
-) -> (usize, bool) {
+) -> (usize, bool, f64) {
     #[cfg(target_arch = "x86_64")]
     if lanes >= 4 && crate::geometry_x86::available() {
-        let discs = crate::geometry_x86::Discs {
+        use crate::geometry_x86 as x86;
+        let discs = x86::Discs {
             x: p.x,
             y: p.y,
             vx: p.vx,
@@ -1150,7 +1169,7 @@ fn vector_geometry(
             omega: p.omega,
             radius: p.radius,
         };
-        let mut out = crate::geometry_x86::Out {
+        let mut out = x86::Out {
             open: &mut g.open,
             nx: &mut g.nx,
             ny: &mut g.ny,
@@ -1160,36 +1179,34 @@ fn vector_geometry(
             li: &mut g.li,
             lj: &mut g.lj,
             a_min: &mut g.a_min,
+            ready: &mut g.ready,
+            fx: &mut g.fx,
+            fy: &mut g.fy,
+            ft: &mut g.ft,
         };
-        if lanes >= 8 && crate::geometry_x86::available8() {
+        let done = if lanes >= 8 && x86::available8() {
+            let law = law.map(|(law, dt, xi)| x86::LawLanes { law, dt, xi });
             // SAFETY: the CPU has AVX-512F (tested just above, a cached flag)
-            return unsafe {
-                crate::geometry_x86::geometry8(
+            unsafe {
+                x86::geometry8(
                     &discs,
                     ci,
                     cj,
                     bonded,
                     rotation,
                     normal_velocity,
+                    law,
                     &mut out,
                 )
-            };
-        }
-        // SAFETY: the CPU has AVX2 (tested just above, a cached flag)
-        return unsafe {
-            crate::geometry_x86::geometry(
-                &discs,
-                ci,
-                cj,
-                bonded,
-                rotation,
-                normal_velocity,
-                &mut out,
-            )
+            }
+        } else {
+            // SAFETY: the CPU has AVX2 (tested just above, a cached flag)
+            unsafe { x86::geometry(&discs, ci, cj, bonded, rotation, normal_velocity, &mut out) }
         };
+        return (done.pairs, done.touched, done.max_overlap_ratio);
     }
-    let _ = (lanes, p, rotation, normal_velocity, ci, cj, bonded, g);
-    (0, false)
+    let _ = (lanes, p, rotation, normal_velocity, law, ci, cj, bonded, g);
+    (0, false, 0.0)
 }
 
 /// Pairs per tile of the contact pass.
@@ -1209,6 +1226,12 @@ struct Geometry {
     lj: [f64; TILE],
     /// Smaller radius of the pair, m.
     a_min: [f64; TILE],
+    /// The pairs whose law the geometry kernel did, and their forces on i (N):
+    /// global frame and tangential part.
+    ready: [bool; TILE],
+    fx: [f64; TILE],
+    fy: [f64; TILE],
+    ft: [f64; TILE],
 }
 
 impl Default for Geometry {
@@ -1224,6 +1247,10 @@ impl Default for Geometry {
             li: z,
             lj: z,
             a_min: z,
+            ready: [false; TILE],
+            fx: z,
+            fy: z,
+            ft: z,
         }
     }
 }

@@ -9,6 +9,8 @@
 
 use std::arch::x86_64::*;
 
+use crate::contact::Law;
+
 /// The particle arrays the pass reads, all of one length `len`.
 pub(crate) struct Discs<'a> {
     pub x: &'a [f64],
@@ -30,6 +32,28 @@ pub(crate) struct Out<'a> {
     pub li: &'a mut [f64],
     pub lj: &'a mut [f64],
     pub a_min: &'a mut [f64],
+    /// Pairs whose law [`geometry8`] did: their force is in `fx`, `fy`, `ft`.
+    pub ready: &'a mut [bool],
+    pub fx: &'a mut [f64],
+    pub fy: &'a mut [f64],
+    pub ft: &'a mut [f64],
+}
+
+/// What [`geometry8`] needs to apply the contact law as well: the law, the time
+/// step and the tile's tangential springs.
+pub(crate) struct LawLanes<'a> {
+    pub law: &'a Law,
+    pub dt: f64,
+    pub xi: &'a mut [f64],
+}
+
+/// What a kernel did: how many of the tile's pairs (whole groups), whether an
+/// unbonded pair of them touches, and the largest overlap ratio `delta / a_min`
+/// of the pairs whose law it did (0 if none).
+pub(crate) struct Done {
+    pub pairs: usize,
+    pub touched: bool,
+    pub max_overlap_ratio: f64,
 }
 
 /// Checks that the particle arrays have one length that 32-bit indices reach
@@ -55,10 +79,12 @@ fn whole_groups(
     );
     let m = ci.len().min(cj.len()).min(bonded.len()).min(out.open.len()) / lanes * lanes;
     for a in [
-        &out.nx, &out.ny, &out.delta, &out.vt, &out.vn, &out.li, &out.lj, &out.a_min,
+        &out.nx, &out.ny, &out.delta, &out.vt, &out.vn, &out.li, &out.lj, &out.a_min, &out.fx,
+        &out.fy, &out.ft,
     ] {
         assert!(a.len() >= m);
     }
+    assert!(out.ready.len() >= m);
     m
 }
 
@@ -127,7 +153,7 @@ pub(crate) unsafe fn geometry(
     rotation: bool,
     normal_velocity: bool,
     out: &mut Out,
-) -> (usize, bool) {
+) -> Done {
     let np = p.x.len();
     let m = whole_groups(p, ci, cj, bonded, out, 4);
     let (px, py, pvx, pvy) = (p.x.as_ptr(), p.y.as_ptr(), p.vx.as_ptr(), p.vy.as_ptr());
@@ -167,6 +193,8 @@ pub(crate) unsafe fn geometry(
         let touch = _mm256_and_pd(unbonded, _mm256_cmp_pd::<_CMP_LT_OQ>(d2, sum2));
         touched |= _mm256_movemask_pd(touch);
         store_open(out.open, t, _mm256_movemask_pd(open) as u8, 4);
+        // the law is the scalar loop's
+        store_open(out.ready, t, 0, 4);
         let d = _mm256_sqrt_pd(d2);
         let nx = _mm256_div_pd(dx, d);
         let ny = _mm256_div_pd(dy, d);
@@ -210,7 +238,11 @@ pub(crate) unsafe fn geometry(
         _mm256_storeu_pd(out.a_min.as_mut_ptr().add(t), a_min);
         t += 4;
     }
-    (m, touched != 0)
+    Done {
+        pairs: m,
+        touched: touched != 0,
+        max_overlap_ratio: 0.0,
+    }
 }
 
 /// True when this CPU runs [`geometry8`].
@@ -247,10 +279,42 @@ pub(crate) unsafe fn geometry8(
     bonded: &[bool],
     rotation: bool,
     normal_velocity: bool,
+    mut law: Option<LawLanes>,
     out: &mut Out,
-) -> (usize, bool) {
+) -> Done {
     let np = p.x.len();
     let m = whole_groups(p, ci, cj, bonded, out, 8);
+    // the law's constants, as the scalar law forms them (-d_crit, -k_t)
+    let (dt, spring) = match &mut law {
+        Some(l) => {
+            assert!(l.xi.len() >= m);
+            (l.dt, l.xi.as_mut_ptr())
+        }
+        None => (0.0, std::ptr::null_mut()),
+    };
+    let c = law.as_ref().map_or(
+        Law {
+            kn_compression: 0.0,
+            kn_tension: 0.0,
+            kt: 0.0,
+            dcrit: 0.0,
+            mu: 0.0,
+        },
+        |l| *l.law,
+    );
+    let (dt, dcrit, neg_dcrit) = (
+        _mm512_set1_pd(dt),
+        _mm512_set1_pd(c.dcrit),
+        _mm512_set1_pd(-c.dcrit),
+    );
+    let (knc, knt, neg_kt) = (
+        _mm512_set1_pd(c.kn_compression),
+        _mm512_set1_pd(c.kn_tension),
+        _mm512_set1_pd(-c.kt),
+    );
+    let magnitude = _mm512_set1_epi64(i64::MAX);
+    let fzero = _mm512_setzero_pd();
+    let mut max_ratio = fzero;
     let (px, py, pvx, pvy) = (p.x.as_ptr(), p.y.as_ptr(), p.vx.as_ptr(), p.vy.as_ptr());
     let (pom, prad) = (p.omega.as_ptr(), p.radius.as_ptr());
     let last = _mm256_set1_epi32(np.saturating_sub(1) as i32);
@@ -345,7 +409,46 @@ pub(crate) unsafe fn geometry8(
             _mm512_storeu_pd(out.lj.as_mut_ptr().add(t), lj);
         }
         _mm512_storeu_pd(out.a_min.as_mut_ptr().add(t), a_min);
+        // The law of the group's intact bonds and open pairs, as the scalar law
+        // does it (`contact::pair_force`): the spring slips by dt v_t; a bond
+        // holds unless delta < -d_crit or |xi| >= d_crit; its force is k delta
+        // normal (k by the sign of delta) and -k_t xi tangential. An open pair
+        // has no force and its spring is reset. The rest (breaking bonds,
+        // unbonded pairs in contact) are left to the scalar law.
+        let mut ready = 0u8;
+        if law.is_some() {
+            let bond = !unbonded;
+            let xi0 = _mm512_loadu_pd(spring.add(t));
+            let slipped = _mm512_add_pd(xi0, _mm512_mul_pd(dt, vt));
+            let abs =
+                _mm512_castsi512_pd(_mm512_and_si512(_mm512_castpd_si512(slipped), magnitude));
+            let tensile = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(delta, neg_dcrit);
+            let shear = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(abs, dcrit);
+            let intact = bond & !tensile & !shear;
+            let pressed = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(delta, fzero);
+            let k = _mm512_mask_blend_pd(pressed, knt, knc);
+            let f_n = _mm512_mul_pd(k, delta);
+            let f_t = _mm512_mul_pd(neg_kt, slipped);
+            let f_x = _mm512_add_pd(_mm512_mul_pd(f_n, nx), _mm512_mul_pd(f_t, tx));
+            let f_y = _mm512_add_pd(_mm512_mul_pd(f_n, ny), _mm512_mul_pd(f_t, nx));
+            ready = intact | open;
+            // open pairs: +0 force and spring (adding +0 changes no sum)
+            _mm512_mask_storeu_pd(spring.add(t), ready, _mm512_maskz_mov_pd(intact, slipped));
+            _mm512_storeu_pd(out.fx.as_mut_ptr().add(t), _mm512_maskz_mov_pd(intact, f_x));
+            _mm512_storeu_pd(out.fy.as_mut_ptr().add(t), _mm512_maskz_mov_pd(intact, f_y));
+            if rotation {
+                _mm512_storeu_pd(out.ft.as_mut_ptr().add(t), _mm512_maskz_mov_pd(intact, f_t));
+            }
+            // the largest overlap over the smaller radius, of the pairs in compression
+            let ratio = _mm512_div_pd(delta, a_min);
+            max_ratio = _mm512_mask_max_pd(max_ratio, intact & pressed, ratio, max_ratio);
+        }
+        store_open(out.ready, t, ready, 8);
         t += 8;
     }
-    (m, touched != 0)
+    Done {
+        pairs: m,
+        touched: touched != 0,
+        max_overlap_ratio: _mm512_reduce_max_pd(max_ratio),
+    }
 }

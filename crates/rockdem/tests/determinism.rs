@@ -29,6 +29,9 @@ fn loaded_lattice_with(threads: usize, lanes: usize, tweak: impl FnOnce(&mut Par
     p.contact.dcrit_ratio = 2e-5;
     p.contact.kt_ratio = 0.3;
     p.time.dt_factor = 0.2;
+    // a bond softer in tension than in compression, so that the stiffness the
+    // law picks by the sign of the overlap shows
+    p.contact.kn_tension = 0.6 * p.contact.kn_compression;
     tweak(&mut p);
     let rotation = p.contact.rotation;
     let mut discs = rockdem::sample::triangular(&p);
