@@ -271,6 +271,7 @@ unsafe fn load8(base: *const f64, j: &[usize; 8]) -> __m512d {
 ///
 /// # Safety
 /// The CPU must have AVX-512F ([`available8`]).
+#[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx512f,avx2")]
 pub(crate) unsafe fn geometry8(
     p: &Discs,
