@@ -986,7 +986,7 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
         // in each lane; the scalar loop does the rest of the tile.
         // With eight lanes the kernel also does the law of the tile's intact
         // bonds and open pairs, on the steps that neither measure the forces nor
-        // damp the contacts (the law's other cases are this loop's).
+        // damp the contacts (the law's other cases are pass 2's).
         let vector_law = (!MEASURE && !DAMPED).then(|| (law, dt, &mut xi[t0..t1]));
         let (done, touch, ratio) = vector_geometry(
             lanes,

@@ -1,11 +1,14 @@
 //! The geometry pass of the contact law four pairs at a time with AVX2
-//! ([`geometry`]), eight at a time with AVX-512 ([`geometry8`]).
+//! ([`geometry`]), eight at a time with AVX-512 ([`geometry8`]), which on most
+//! steps also applies the law to the intact bonds and the open pairs.
 //!
 //! Each lane does exactly the scalar pass's operations in the scalar pass's
 //! order (IEEE additions, multiplications, divisions and square roots, no fused
 //! multiply-add), so the results are the same bits: only the instructions
-//! differ. The discs are fetched with gathers, but for the i discs of eight
-//! pairs that lie within eight of the first: one load and a lane permute.
+//! differ. The AVX2 kernel fetches the discs with gathers. The AVX-512 kernel
+//! fetches the i discs of eight pairs that lie within eight of the first with
+//! one load and a lane permute, the j discs with scalar loads put together in
+//! a register (on Zen 4 both take a fraction of a gather's time).
 
 use std::arch::x86_64::*;
 
