@@ -821,21 +821,21 @@ fn contact_block<const MEASURE: bool>(
     while k0 < m {
         let k1 = ((b.first_pair + k0) / CHUNK + 1) * CHUNK - b.first_pair;
         let k1 = k1.min(m);
-        sums = chunk(
+        sums = chunk(ChunkTask {
             cfg,
-            kin,
+            p: kin,
             lanes,
-            &b.i[k0..k1],
-            &b.j[k0..k1],
-            &mut b.bonded[k0..k1],
-            &mut b.xi[k0..k1],
-            &mut b.fx[k0..k1],
-            &mut b.fy[k0..k1],
-            &mut b.broke[k0..k1],
-            &mut out,
-            &mut g,
-            sums,
-        );
+            ci: &b.i[k0..k1],
+            cj: &b.j[k0..k1],
+            bonded: &mut b.bonded[k0..k1],
+            xi: &mut b.xi[k0..k1],
+            fx: &mut b.fx[k0..k1],
+            fy: &mut b.fy[k0..k1],
+            broke: &mut b.broke[k0..k1],
+            out: &mut out,
+            g: &mut g,
+            before: sums,
+        });
         k0 = k1;
     }
     assert_eq!(
@@ -878,39 +878,39 @@ impl CrossSlots<'_> {
     }
 }
 
+/// One chunk of a block's pairs for [`contact_chunk`]: the run's settings and
+/// the particles, the chunk's run of the pair table, where its forces go, the
+/// scratch tile and the block's sums so far.
+struct ChunkTask<'c, 'a> {
+    cfg: &'c EngineConfig,
+    p: &'c Kinematics<'a>,
+    lanes: usize,
+    ci: &'c [u32],
+    cj: &'c [u32],
+    bonded: &'c mut [bool],
+    xi: &'c mut [f64],
+    fx: &'c mut [f64],
+    fy: &'c mut [f64],
+    broke: &'c mut [u8],
+    out: &'c mut Accumulator<'a>,
+    g: &'c mut Geometry,
+    before: ContactSums,
+}
+
 /// The contact law over one chunk's pairs ([`contact_chunk_body`]). Where the CPU
 /// has AVX2 the body is compiled for it: the same source and the same IEEE
 /// operations (no fused multiply-add), in three-operand VEX instructions that
 /// need no register copies, about a tenth fewer instructions in the law loop.
-#[allow(clippy::too_many_arguments)]
 #[inline(never)]
 fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
-    cfg: &EngineConfig,
-    p: &Kinematics,
-    lanes: usize,
-    ci: &[u32],
-    cj: &[u32],
-    bonded: &mut [bool],
-    xi: &mut [f64],
-    fx: &mut [f64],
-    fy: &mut [f64],
-    broke: &mut [u8],
-    out: &mut Accumulator,
-    g: &mut Geometry,
-    before: ContactSums,
+    task: ChunkTask,
 ) -> ContactSums {
     #[cfg(target_arch = "x86_64")]
-    if lanes >= 4 && crate::geometry_x86::available() {
+    if task.lanes >= 4 && crate::geometry_x86::available() {
         // SAFETY: the CPU has AVX2 (tested just above, a cached flag)
-        return unsafe {
-            contact_chunk_avx2::<MEASURE, ROTATION, DAMPED>(
-                cfg, p, lanes, ci, cj, bonded, xi, fx, fy, broke, out, g, before,
-            )
-        };
+        return unsafe { contact_chunk_avx2::<MEASURE, ROTATION, DAMPED>(task) };
     }
-    contact_chunk_body::<MEASURE, ROTATION, DAMPED>(
-        cfg, p, lanes, ci, cj, bonded, xi, fx, fy, broke, out, g, before,
-    )
+    contact_chunk_body::<MEASURE, ROTATION, DAMPED>(task)
 }
 
 /// [`contact_chunk_body`] compiled for AVX2.
@@ -918,45 +918,32 @@ fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
 /// # Safety
 /// The CPU must have AVX2.
 #[cfg(target_arch = "x86_64")]
-#[allow(clippy::too_many_arguments)]
 #[target_feature(enable = "avx2")]
 unsafe fn contact_chunk_avx2<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
-    cfg: &EngineConfig,
-    p: &Kinematics,
-    lanes: usize,
-    ci: &[u32],
-    cj: &[u32],
-    bonded: &mut [bool],
-    xi: &mut [f64],
-    fx: &mut [f64],
-    fy: &mut [f64],
-    broke: &mut [u8],
-    out: &mut Accumulator,
-    g: &mut Geometry,
-    before: ContactSums,
+    task: ChunkTask,
 ) -> ContactSums {
-    contact_chunk_body::<MEASURE, ROTATION, DAMPED>(
-        cfg, p, lanes, ci, cj, bonded, xi, fx, fy, broke, out, g, before,
-    )
+    contact_chunk_body::<MEASURE, ROTATION, DAMPED>(task)
 }
 
-#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
-    cfg: &EngineConfig,
-    p: &Kinematics,
-    lanes: usize,
-    ci: &[u32],
-    cj: &[u32],
-    bonded: &mut [bool],
-    xi: &mut [f64],
-    fx: &mut [f64],
-    fy: &mut [f64],
-    broke: &mut [u8],
-    out: &mut Accumulator,
-    g: &mut Geometry,
-    before: ContactSums,
+    task: ChunkTask,
 ) -> ContactSums {
+    let ChunkTask {
+        cfg,
+        p,
+        lanes,
+        ci,
+        cj,
+        bonded,
+        xi,
+        fx,
+        fy,
+        broke,
+        out,
+        g,
+        before,
+    } = task;
     let law = &cfg.law;
     let dt = cfg.dt;
     // the block's sums so far, carried on
