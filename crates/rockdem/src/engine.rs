@@ -900,7 +900,8 @@ struct ChunkTask<'c, 'a> {
 /// The contact law over one chunk's pairs ([`contact_chunk_body`]). Where the CPU
 /// has AVX2 the body is compiled for it: the same source and the same IEEE
 /// operations (no fused multiply-add), in three-operand VEX instructions that
-/// need no register copies, about a tenth fewer instructions in the law loop.
+/// need no register copies (the loop's samples fell by about 7 % in profiles
+/// taken together).
 #[inline(never)]
 fn contact_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPED: bool>(
     task: ChunkTask,
@@ -1081,9 +1082,12 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
                     }
                 }
                 // the largest overlap over the smaller radius, of the pairs in
-                // compression (the kernel's rule for the pairs it does)
-                if delta > 0.0 {
-                    s.max_overlap_ratio = s.max_overlap_ratio.max(delta / g.a_min[t]);
+                // compression (the kernel's rule for the pairs it does), dividing
+                // only where the pair may raise it: fl(delta / a) > m needs
+                // delta > m a > fl(fl(m (1 - 2^-50)) a), so no new maximum is skipped
+                let a_min = g.a_min[t];
+                if delta > 0.0 && delta > s.max_overlap_ratio * BELOW_ONE * a_min {
+                    s.max_overlap_ratio = s.max_overlap_ratio.max(delta / a_min);
                 }
                 (f_x, f_y, f.f_t)
             };
@@ -1198,6 +1202,9 @@ fn vector_geometry(
 
 /// Pairs per tile of the contact pass.
 const TILE: usize = 128;
+
+/// 1 - 2^-50: a factor that puts a rounded product safely below the exact one.
+const BELOW_ONE: f64 = 1.0 - 1.0 / (1u64 << 50) as f64;
 
 /// The geometry of one tile of pairs, between the contact pass's two loops.
 struct Geometry {
