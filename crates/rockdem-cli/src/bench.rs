@@ -52,6 +52,40 @@ fn time_loading(
     Ok(times)
 }
 
+/// The machine's memory read bandwidth, GB/s, on `threads` threads at once:
+/// each sums its own share of a 128 MB buffer (four times the largest L3 of
+/// the CPUs we run on, so the reads come from memory), the best of five passes.
+/// The million-disc step streams its arrays through memory, so this bounds how
+/// much a second thread can add there: on a machine where two threads read no
+/// faster than one, the speed-up comes only from the step's share that runs
+/// in cache.
+fn memory_read_gb_s(threads: usize) -> f64 {
+    const LEN: usize = 16 << 20; // f64s: 128 MB
+    let buf = vec![1.0f64; LEN];
+    let share = LEN.div_ceil(threads);
+    let sum = |part: &[f64]| {
+        // eight sums, so the adds keep up with the loads
+        let mut acc = [0.0f64; 8];
+        for c in part.chunks_exact(8) {
+            for (a, x) in acc.iter_mut().zip(c) {
+                *a += x;
+            }
+        }
+        std::hint::black_box(acc.iter().sum::<f64>())
+    };
+    let mut best = f64::INFINITY;
+    for _ in 0..5 {
+        let t = Instant::now();
+        std::thread::scope(|scope| {
+            for part in buf.chunks(share) {
+                scope.spawn(move || sum(part));
+            }
+        });
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    (LEN * 8) as f64 / best / 1e9
+}
+
 /// The median of `v` (not empty).
 fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
@@ -167,6 +201,9 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     let (ns_large_1, ns_large_all) = (median(&runs_large_1), median(&runs_large_all));
     let bytes_per_particle = peak_resident_bytes().map(|b| b as f64 / n_large as f64);
     drop(sl);
+    // after the peak memory is read, and smaller than the large case's arrays
+    say("timing the memory read bandwidth on 1 and on all threads ...");
+    let (read_1, read_all) = (memory_read_gb_s(1), memory_read_gb_s(all));
     let ucs_wall = if ucs {
         say("timing the whole default `rockdem ucs` ...");
         Some(time_default_ucs()?)
@@ -181,6 +218,8 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         "particles_large": n_large,
         "speedup_large": ns_large_1 / ns_large_all,
         "threads": all,
+        "memory_read_gb_s_1t": read_1,
+        "memory_read_gb_s_all": read_all,
         "steps": steps,
         "ucs_default_wall_s": ucs_wall.map(|w| w.0),
         "ucs_default_deposit_wall_s": ucs_wall.map(|w| w.1),
@@ -206,6 +245,8 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         if let Some(b) = bytes_per_particle {
             println!("  peak resident memory                      {b:8.1} bytes / particle");
         }
+        println!("  memory read bandwidth, 1 thread           {read_1:8.1} GB/s");
+        println!("  memory read bandwidth, {all} threads          {read_all:8.1} GB/s");
         if let Some((first, deposit)) = ucs_wall {
             println!("  default `rockdem ucs`, whole              {first:8.1} s");
             println!("  the same, depositing its packing          {deposit:8.1} s");
