@@ -288,24 +288,24 @@ pub(crate) unsafe fn geometry8(
 ) -> Done {
     let np = p.x.len();
     let m = whole_groups(p, ci, cj, bonded, out, 8);
-    // the law's constants, as the scalar law forms them (-d_crit, -k_t)
-    let (dt, spring) = match &mut law {
+    // the law, the time step and the springs, or zeros that no lane reads
+    let (c, dt, spring) = match &mut law {
         Some(l) => {
             assert!(l.xi.len() >= m);
-            (l.dt, l.xi.as_mut_ptr())
+            (*l.law, l.dt, l.xi.as_mut_ptr())
         }
-        None => (0.0, std::ptr::null_mut()),
+        None => {
+            let zero = Law {
+                kn_compression: 0.0,
+                kn_tension: 0.0,
+                kt: 0.0,
+                dcrit: 0.0,
+                mu: 0.0,
+            };
+            (zero, 0.0, std::ptr::null_mut())
+        }
     };
-    let c = law.as_ref().map_or(
-        Law {
-            kn_compression: 0.0,
-            kn_tension: 0.0,
-            kt: 0.0,
-            dcrit: 0.0,
-            mu: 0.0,
-        },
-        |l| *l.law,
-    );
+    // the law's constants, as the scalar law forms them (-d_crit, -k_t)
     let (dt, dcrit, neg_dcrit) = (
         _mm512_set1_pd(dt),
         _mm512_set1_pd(c.dcrit),
