@@ -6,11 +6,19 @@
 //! 2. **Contact law** — for every pair, the paper's law ([`crate::contact::pair_force`]):
 //!    force and torques, bond state, breaks, added into the two discs' sums in pair
 //!    order (per block of discs, parallel over blocks; see [`crate::neighbors`]).
-//! 3. **Breaks** — this step's breaks are logged in pair order.
-//! 4. **Newton** — per particle, in a fixed order: add the forces of cross-block
+//! 3. **Newton** — per particle, in a fixed order: add the forces of cross-block
 //!    pairs, wall contacts and gravity, apply damping, advance with leapfrog (velocity Verlet):
 //!    `v(n+1/2) = v(n-1/2) + dt F(n)/m`, `x(n+1) = x(n) + dt v(n+1/2)`.
+//! 4. **Breaks** — this step's breaks are logged in pair order, at the contact
+//!    points of the positions the law read.
 //! 5. **Walls** — move by their prescribed velocities.
+//!
+//! Steps 2 and 3 run in one sweep: a block moves each chunk of [`CHUNK`] of its
+//! discs as soon as the law has done the pairs that read it (the table is sorted
+//! by i, and every pair's j is above its i), while the chunk's arrays are still
+//! in cache; the chunks that a cross pair of an earlier block acts on wait until
+//! every block is done. Each disc is moved from the same forces and state as in
+//! two separate passes, so the order changes no bit.
 //!
 //! Sums are formed per particle in a fixed order and per fixed-size chunk or block,
 //! then combined in order, so the result is bit-identical whatever the number of
@@ -21,6 +29,7 @@ use crate::neighbors::{block_len, Contacts, NeighborSearch, PARALLEL_MIN};
 use crate::params::DampingModel;
 use crate::particles::Particles;
 use crate::runaway::GrowthMonitor;
+use crate::shared::{exclusive, share, SharedF64};
 use crate::walls::{Wall, WallId, WALLS};
 use rayon::prelude::*;
 
@@ -147,7 +156,7 @@ impl ContactSums {
 
 /// Sums over one chunk of the particle pass.
 #[derive(Debug, Clone, Copy, Default)]
-struct ParticleSums {
+pub(crate) struct ParticleSums {
     unbalanced_sum: f64,
     kinetic: f64,
     /// The largest and the second largest squared displacement since the disc was
@@ -161,6 +170,26 @@ struct ParticleSums {
     wall_force_sum: f64,
     /// Largest overlap of a disc with a wall over its radius.
     max_wall_overlap_ratio: f64,
+}
+
+impl ParticleSums {
+    /// Adds the sums of the next chunk.
+    fn add(&mut self, s: &ParticleSums) {
+        self.unbalanced_sum += s.unbalanced_sum;
+        self.kinetic += s.kinetic;
+        // the two largest of the four
+        let low = self.max_disp_sq.min(s.max_disp_sq);
+        self.max_disp_sq = self.max_disp_sq.max(s.max_disp_sq);
+        self.second_disp_sq = low.max(self.second_disp_sq).max(s.second_disp_sq);
+        for w in 0..WALLS {
+            self.wall_fx[w] += s.wall_fx[w];
+            self.wall_fy[w] += s.wall_fy[w];
+            self.wall_touching[w] += s.wall_touching[w];
+        }
+        self.wall_contacts += s.wall_contacts;
+        self.wall_force_sum += s.wall_force_sum;
+        self.max_wall_overlap_ratio = self.max_wall_overlap_ratio.max(s.max_wall_overlap_ratio);
+    }
 }
 
 /// Diagnostics of the last step.
@@ -224,6 +253,10 @@ pub struct Engine {
     pub vector_lanes: usize,
     contact_sums: Vec<ContactSums>,
     particle_sums: Vec<ParticleSums>,
+    /// The chunks of discs moved after every block of the step is done.
+    deferred: Vec<bool>,
+    /// Each block's breaks of the step, in pair order.
+    block_breaks: Vec<Vec<BreakEvent>>,
 }
 
 impl Engine {
@@ -280,6 +313,8 @@ impl Engine {
             vector_lanes: vector_lanes_available(),
             contact_sums: Vec::new(),
             particle_sums: Vec::new(),
+            deferred: Vec::new(),
+            block_breaks: Vec::new(),
         }
     }
 
@@ -391,10 +426,10 @@ impl Engine {
         if self.needs_rebuild {
             self.refresh_neighbors();
         }
-        let csum = if measure {
-            self.contact_pass::<true>()
+        let (csum, psum) = if measure {
+            self.passes::<true>()
         } else {
-            self.contact_pass::<false>()
+            self.passes::<false>()
         };
         if csum.breaks > 0 {
             self.log_breaks();
@@ -404,11 +439,6 @@ impl Engine {
         if (csum.touched || csum.breaks > 0) && self.friction_step.is_none() {
             self.friction_step = Some(self.step);
         }
-        let psum = if measure {
-            self.particle_pass::<true>()
-        } else {
-            self.particle_pass::<false>()
-        };
         self.move_walls();
         self.step += 1;
         self.time += self.config.dt;
@@ -484,96 +514,45 @@ impl Engine {
         self.step - start
     }
 
-    fn contact_pass<const MEASURE: bool>(&mut self) -> ContactSums {
-        let cfg = &self.config;
-        let p = &mut self.particles;
-        let kin = Kinematics {
-            x: &p.x,
-            y: &p.y,
-            vx: &p.vx,
-            vy: &p.vy,
-            omega: &p.omega,
-            radius: &p.radius,
-            mass: &p.mass,
-        };
-        let c = &mut self.contacts;
-        let blocks = split_blocks(
-            block_len(p.fx.len()),
-            (&mut p.fx, &mut p.fy, &mut p.torque),
-            c,
-        );
-        let lanes = self.vector_lanes;
-        let work = |b: Block| contact_block::<MEASURE>(cfg, &kin, lanes, b);
-        self.contact_sums.clear();
-        if blocks.len() > 1 && rayon::current_num_threads() > 1 {
-            blocks
-                .into_par_iter()
-                .map(work)
-                .collect_into_vec(&mut self.contact_sums);
-        } else {
-            self.contact_sums.extend(blocks.into_iter().map(work));
-        }
-        let mut total = ContactSums::default();
-        for s in &self.contact_sums {
-            total.add(s);
-        }
-        total
-    }
-
-    fn log_breaks(&mut self) {
-        let (p, c) = (&self.particles, &mut self.contacts);
-        for k in 0..c.len() {
-            if c.broke[k] == 0 {
-                continue;
-            }
-            let (i, j) = (c.i[k] as usize, c.j[k] as usize);
-            let (x, y) = contact_point(p, i, j);
-            self.breaks.push(BreakEvent {
-                step: self.step,
-                time_s: self.time,
-                x_m: x,
-                y_m: y,
-                mode: if c.broke[k] == 1 {
-                    BreakMode::Tensile
-                } else {
-                    BreakMode::Shear
-                },
-                i: i as u32,
-                j: j as u32,
-            });
-            c.broke[k] = 0;
-        }
-    }
-
-    fn particle_pass<const MEASURE: bool>(&mut self) -> ParticleSums {
+    /// The contact law and the motion of one step (see the module docs). Each
+    /// block applies the law to its pairs chunk by chunk of the table and moves
+    /// each chunk of its discs as soon as no pair left reads it (while its arrays
+    /// are still in cache); the chunks that an earlier block's cross pairs act on
+    /// are moved once every block is done. Returns the sums of both.
+    fn passes<const MEASURE: bool>(&mut self) -> (ContactSums, ParticleSums) {
         let n = self.particles.len();
         if self.config.mu_wall > 0.0 && self.wall_xi.len() != n * WALLS {
             // friction switched on after the engine was made: springs from zero
             self.wall_xi.resize(n * WALLS, 0.0);
         }
-        // each chunk's wall springs, or none (an empty slice) without wall friction
-        let springs: Vec<&mut [f64]> = if self.wall_xi.is_empty() {
-            (0..n.div_ceil(CHUNK)).map(|_| &mut [][..]).collect()
-        } else {
-            self.wall_xi.chunks_mut(CHUNK * WALLS).collect()
-        };
+        let len = block_len(n);
+        let chunks = n.div_ceil(CHUNK);
+        let c = &mut self.contacts;
+        let blocks = c.block_pairs.len().saturating_sub(1);
+        assert!(
+            blocks == 0 || c.block_discs == n,
+            "the pair table's blocks were cut for {} discs, not {n}",
+            c.block_discs
+        );
+        // the chunks whose discs some block holds (all of them once the table is built)
+        let covered = (blocks * len).min(n).div_ceil(CHUNK);
+        // A chunk holding a disc that a cross pair acts on waits for every block:
+        // the cross pair's block reads that disc and parks a force for it. No block
+        // reads a disc of another block outside such chunks.
+        let cross_start = &c.cross_start;
+        self.deferred.clear();
+        self.deferred.extend((0..chunks).map(|k| {
+            k >= covered
+                || (!cross_start.is_empty()
+                    && cross_start[((k + 1) * CHUNK).min(n)] > cross_start[k * CHUNK])
+        }));
+        self.particle_sums.clear();
+        self.particle_sums.resize(chunks, ParticleSums::default());
+        self.block_breaks.resize_with(blocks, Vec::new);
         let cfg = &self.config;
         let walls = &self.walls;
-        let c = &self.contacts;
         let (x_ref, y_ref) = self.search.reference();
-        let pp = &mut self.particles;
-        let shared = Shared {
-            cfg,
-            walls,
-            contacts: c,
-            radius: &pp.radius,
-            mass: &pp.mass,
-            inv_mass: &pp.inv_mass,
-            inv_inertia: &pp.inv_inertia,
-            x_ref,
-            y_ref,
-            lanes: self.vector_lanes,
-        };
+        let lanes = self.vector_lanes;
         // rotation and the damping model are type parameters: their tests leave
         // the loop
         let chunk = if cfg.rotation {
@@ -581,13 +560,111 @@ impl Engine {
         } else {
             particle_chunk_for::<MEASURE, false>(cfg.damping.model)
         };
-        let work =
-            |(k, (((((x, y), (vx, vy)), (fx, fy)), (om, tq)), wxi)): (usize, ParticleSlices)| {
-                chunk(&shared, k * CHUNK, x, y, vx, vy, fx, fy, om, tq, wxi)
+        {
+            let p = &mut self.particles;
+            let kin = Kinematics {
+                x: share(&mut p.x),
+                y: share(&mut p.y),
+                vx: share(&mut p.vx),
+                vy: share(&mut p.vy),
+                omega: share(&mut p.omega),
+                radius: &p.radius,
+                mass: &p.mass,
             };
-        let parallel = n >= PARALLEL_MIN && rayon::current_num_threads() > 1;
-        self.particle_sums.clear();
-        if parallel {
+            let shared = Shared {
+                cfg,
+                walls,
+                cross: None,
+                radius: &p.radius,
+                mass: &p.mass,
+                inv_mass: &p.inv_mass,
+                inv_inertia: &p.inv_inertia,
+                x_ref,
+                y_ref,
+                lanes,
+            };
+            let mover = Mover {
+                shared: &shared,
+                chunk,
+                kin: &kin,
+            };
+            let blocks = split_blocks(
+                len,
+                (&mut p.fx, &mut p.fy, &mut p.torque),
+                c,
+                Owned {
+                    sums: &mut self.particle_sums,
+                    deferred: &self.deferred,
+                    wall_xi: &mut self.wall_xi,
+                    breaks: &mut self.block_breaks,
+                    stamp: (self.step, self.time),
+                },
+            );
+            let work = |b: Block| contact_block::<MEASURE>(cfg, &kin, lanes, &mover, b);
+            self.contact_sums.clear();
+            if blocks.len() > 1 && rayon::current_num_threads() > 1 {
+                blocks
+                    .into_par_iter()
+                    .map(work)
+                    .collect_into_vec(&mut self.contact_sums);
+            } else {
+                self.contact_sums.extend(blocks.into_iter().map(work));
+            }
+        }
+        if self.deferred.contains(&true) {
+            self.move_deferred(chunk);
+        }
+        let mut csum = ContactSums::default();
+        for s in &self.contact_sums {
+            csum.add(s);
+        }
+        let mut psum = ParticleSums::default();
+        for s in &self.particle_sums {
+            psum.add(s);
+        }
+        (csum, psum)
+    }
+
+    /// Moves the deferred chunks of the step, with the forces their cross pairs
+    /// parked.
+    fn move_deferred(&mut self, chunk: ParticleChunkFn) {
+        let n = self.particles.len();
+        // each chunk's wall springs, or none (an empty slice) without wall friction
+        let springs: Vec<&mut [f64]> = if self.wall_xi.is_empty() {
+            (0..n.div_ceil(CHUNK)).map(|_| &mut [][..]).collect()
+        } else {
+            self.wall_xi.chunks_mut(CHUNK * WALLS).collect()
+        };
+        let c = &self.contacts;
+        let pp = &mut self.particles;
+        let shared = Shared {
+            cfg: &self.config,
+            walls: &self.walls,
+            cross: Some(Cross {
+                start: &c.cross_start,
+                of: &c.cross_of,
+                fx: &c.cross_fx,
+                fy: &c.cross_fy,
+                torque: &c.cross_torque,
+            }),
+            radius: &pp.radius,
+            mass: &pp.mass,
+            inv_mass: &pp.inv_mass,
+            inv_inertia: &pp.inv_inertia,
+            x_ref: self.search.reference().0,
+            y_ref: self.search.reference().1,
+            lanes: self.vector_lanes,
+        };
+        let deferred = &self.deferred;
+        let work = |(k, ((((((x, y), (vx, vy)), (fx, fy)), (om, tq)), wxi), sums)): (
+            usize,
+            (ParticleSlices, &mut ParticleSums),
+        )| {
+            if deferred[k] {
+                *sums = chunk(&shared, k * CHUNK, x, y, vx, vy, fx, fy, om, tq, wxi);
+            }
+        };
+        if n >= PARALLEL_MIN && rayon::current_num_threads() > 1 {
             pp.x.par_chunks_mut(CHUNK)
                 .zip(pp.y.par_chunks_mut(CHUNK))
                 .zip(pp.vx.par_chunks_mut(CHUNK).zip(pp.vy.par_chunks_mut(CHUNK)))
@@ -598,40 +675,27 @@ impl Engine {
                         .zip(pp.torque.par_chunks_mut(CHUNK)),
                 )
                 .zip(springs.into_par_iter())
+                .zip(self.particle_sums.par_iter_mut())
                 .enumerate()
-                .map(work)
-                .collect_into_vec(&mut self.particle_sums);
+                .for_each(work);
         } else {
-            self.particle_sums.extend(
-                pp.x.chunks_mut(CHUNK)
-                    .zip(pp.y.chunks_mut(CHUNK))
-                    .zip(pp.vx.chunks_mut(CHUNK).zip(pp.vy.chunks_mut(CHUNK)))
-                    .zip(pp.fx.chunks_mut(CHUNK).zip(pp.fy.chunks_mut(CHUNK)))
-                    .zip(pp.omega.chunks_mut(CHUNK).zip(pp.torque.chunks_mut(CHUNK)))
-                    .zip(springs)
-                    .enumerate()
-                    .map(work),
-            );
+            pp.x.chunks_mut(CHUNK)
+                .zip(pp.y.chunks_mut(CHUNK))
+                .zip(pp.vx.chunks_mut(CHUNK).zip(pp.vy.chunks_mut(CHUNK)))
+                .zip(pp.fx.chunks_mut(CHUNK).zip(pp.fy.chunks_mut(CHUNK)))
+                .zip(pp.omega.chunks_mut(CHUNK).zip(pp.torque.chunks_mut(CHUNK)))
+                .zip(springs)
+                .zip(self.particle_sums.iter_mut())
+                .enumerate()
+                .for_each(work);
         }
-        let mut total = ParticleSums::default();
-        for s in &self.particle_sums {
-            total.unbalanced_sum += s.unbalanced_sum;
-            total.kinetic += s.kinetic;
-            // the two largest of the four
-            let low = total.max_disp_sq.min(s.max_disp_sq);
-            total.max_disp_sq = total.max_disp_sq.max(s.max_disp_sq);
-            total.second_disp_sq = low.max(total.second_disp_sq).max(s.second_disp_sq);
-            for w in 0..WALLS {
-                total.wall_fx[w] += s.wall_fx[w];
-                total.wall_fy[w] += s.wall_fy[w];
-                total.wall_touching[w] += s.wall_touching[w];
-            }
-            total.wall_contacts += s.wall_contacts;
-            total.wall_force_sum += s.wall_force_sum;
-            total.max_wall_overlap_ratio =
-                total.max_wall_overlap_ratio.max(s.max_wall_overlap_ratio);
+    }
+
+    /// Hands this step's breaks, in pair order, to [`Engine::breaks`].
+    fn log_breaks(&mut self) {
+        for b in &mut self.block_breaks {
+            self.breaks.append(b);
         }
-        total
     }
 
     fn move_walls(&mut self) {
@@ -692,30 +756,36 @@ impl Engine {
 
 /// Contact point of pair (i, j): on the line of centres at `a_i - delta/2` from i.
 pub fn contact_point(p: &Particles, i: usize, j: usize) -> (f64, f64) {
-    let (dx, dy) = (p.x[j] - p.x[i], p.y[j] - p.y[i]);
+    contact_point_of((p.x[i], p.y[i], p.radius[i]), (p.x[j], p.y[j], p.radius[j]))
+}
+
+/// [`contact_point`] of discs `(x, y, radius)`.
+fn contact_point_of((xi, yi, ai): (f64, f64, f64), (xj, yj, aj): (f64, f64, f64)) -> (f64, f64) {
+    let (dx, dy) = (xj - xi, yj - yi);
     let d = (dx * dx + dy * dy).sqrt();
-    let delta = p.radius[i] + p.radius[j] - d;
-    let l = p.radius[i] - 0.5 * delta;
+    let delta = ai + aj - d;
+    let l = ai - 0.5 * delta;
     if d > 0.0 {
-        (p.x[i] + l * dx / d, p.y[i] + l * dy / d)
+        (xi + l * dx / d, yi + l * dy / d)
     } else {
-        (p.x[i], p.y[i])
+        (xi, yi)
     }
 }
 
-/// The particle state the contact law reads.
+/// The particle state the contact law reads: the arrays the blocks move are
+/// shared between them while they move their own discs (see [`crate::shared`]).
 struct Kinematics<'a> {
-    x: &'a [f64],
-    y: &'a [f64],
-    vx: &'a [f64],
-    vy: &'a [f64],
-    omega: &'a [f64],
+    x: &'a [SharedF64],
+    y: &'a [SharedF64],
+    vx: &'a [SharedF64],
+    vy: &'a [SharedF64],
+    omega: &'a [SharedF64],
     radius: &'a [f64],
     mass: &'a [f64],
 }
 
-/// One block of the contact pass: its run of the pair table, and where its pairs'
-/// forces go.
+/// One block of the step: its run of the pair table, where its pairs' forces
+/// go, and the chunks of discs it moves.
 struct Block<'a> {
     /// Index of the block's first pair.
     first_pair: usize,
@@ -725,8 +795,31 @@ struct Block<'a> {
     xi: &'a mut [f64],
     fx: &'a mut [f64],
     fy: &'a mut [f64],
-    broke: &'a mut [u8],
     out: Accumulator<'a>,
+    own: OwnChunks<'a>,
+}
+
+/// The chunks of discs a block holds, which it moves unless they are deferred.
+struct OwnChunks<'a> {
+    /// Index of the block's first chunk.
+    first: usize,
+    /// The particle pass's sums of each chunk.
+    sums: &'a mut [ParticleSums],
+    deferred: &'a [bool],
+    /// The wall springs of the block's discs (empty without wall friction).
+    wall_xi: &'a mut [f64],
+    /// The next chunk to move or to skip.
+    next: usize,
+}
+
+/// What the step hands out per chunk and per block, for [`split_blocks`].
+struct Owned<'a> {
+    sums: &'a mut [ParticleSums],
+    deferred: &'a [bool],
+    wall_xi: &'a mut [f64],
+    breaks: &'a mut [Vec<BreakEvent>],
+    /// The step and the time its breaks are logged at.
+    stamp: (u64, f64),
 }
 
 /// The first `len` items of `s`, which keeps the rest.
@@ -742,9 +835,19 @@ fn split_blocks<'a>(
     len: usize,
     (mut dfx, mut dfy, mut dtq): (&'a mut [f64], &'a mut [f64], &'a mut [f64]),
     c: &'a mut Contacts,
+    owned: Owned<'a>,
 ) -> Vec<Block<'a>> {
+    let Owned {
+        mut sums,
+        deferred,
+        mut wall_xi,
+        breaks,
+        stamp,
+    } = owned;
+    let springs = !wall_xi.is_empty();
+    let mut breaks = breaks.iter_mut();
     let (mut bonded, mut xi) = (&mut c.bonded[..], &mut c.xi[..]);
-    let (mut fx, mut fy, mut broke) = (&mut c.fx[..], &mut c.fy[..], &mut c.broke[..]);
+    let (mut fx, mut fy) = (&mut c.fx[..], &mut c.fy[..]);
     let (mut cfx, mut cfy, mut ctq) = (
         &mut c.cross_fx[..],
         &mut c.cross_fy[..],
@@ -757,6 +860,9 @@ fn split_blocks<'a>(
             let (p0, p1) = (c.block_pairs[b] as usize, c.block_pairs[b + 1] as usize);
             let cross = (c.block_cross[b + 1] - c.block_cross[b]) as usize;
             let discs = len.min(n - b * len);
+            // blocks hold whole chunks (but for the last one's end)
+            assert!(b == 0 || (b * len).is_multiple_of(CHUNK));
+            let (first, chunks) = (b * len / CHUNK, (b * len + discs).div_ceil(CHUNK));
             Block {
                 first_pair: p0,
                 i: &c.i[p0..p1],
@@ -765,7 +871,6 @@ fn split_blocks<'a>(
                 xi: take(&mut xi, p1 - p0),
                 fx: take(&mut fx, p1 - p0),
                 fy: take(&mut fy, p1 - p0),
-                broke: take(&mut broke, p1 - p0),
                 out: Accumulator {
                     first_disc: b * len,
                     fx: take(&mut dfx, discs),
@@ -777,6 +882,15 @@ fn split_blocks<'a>(
                         torque: take(&mut ctq, cross),
                         next: 0,
                     },
+                    breaks: breaks.next().expect("a break list per block"),
+                    stamp,
+                },
+                own: OwnChunks {
+                    first,
+                    sums: take(&mut sums, chunks - first),
+                    deferred: &deferred[first..chunks],
+                    wall_xi: take(&mut wall_xi, if springs { discs * WALLS } else { 0 }),
+                    next: 0,
                 },
             }
         })
@@ -784,16 +898,20 @@ fn split_blocks<'a>(
 }
 
 /// The contact law over one block's pairs, in chunks of [`CHUNK`] pairs whose sums
-/// are combined in order. The block's disc sums start from zero and take every
-/// pair's force in pair order; the force of a cross pair on its j goes to the next
-/// cross slot.
+/// are combined in order, and the motion of the block's discs. The block's disc
+/// sums start from zero and take every pair's force in pair order; the force of
+/// a cross pair on its j goes to the next cross slot. After each chunk of pairs
+/// the block moves the chunks of its discs that no pair left reads.
 fn contact_block<const MEASURE: bool>(
     cfg: &EngineConfig,
     kin: &Kinematics,
     lanes: usize,
+    mover: &Mover,
     b: Block,
 ) -> ContactSums {
     let mut out = b.out;
+    let mut own = b.own;
+    let block_end = out.first_disc + out.fx.len();
     out.fx.fill(0.0);
     out.fy.fill(0.0);
     // without rotation no torque is formed or read: it stays 0
@@ -831,13 +949,18 @@ fn contact_block<const MEASURE: bool>(
             xi: &mut b.xi[k0..k1],
             fx: &mut b.fx[k0..k1],
             fy: &mut b.fy[k0..k1],
-            broke: &mut b.broke[k0..k1],
             out: &mut out,
             g: &mut g,
             before: sums,
         });
         k0 = k1;
+        // the table is sorted by i and every pair's j is above its i: no pair left
+        // reads a disc below the next pair's i
+        let done_below = if k0 < m { b.i[k0] as usize } else { block_end };
+        mover.move_chunks(&mut out, &mut own, done_below);
     }
+    // the discs past the last pair's i
+    mover.move_chunks(&mut out, &mut own, block_end);
     assert_eq!(
         out.cross.next,
         out.cross.fx.len(),
@@ -855,6 +978,71 @@ struct Accumulator<'a> {
     fy: &'a mut [f64],
     torque: &'a mut [f64],
     cross: CrossSlots<'a>,
+    /// The block's breaks of the step, in pair order, and the step and time
+    /// they are logged at.
+    breaks: &'a mut Vec<BreakEvent>,
+    stamp: (u64, f64),
+}
+
+/// What a block needs to move its discs: the particle pass's inputs and its
+/// chunk function, and the arrays the blocks share.
+struct Mover<'a> {
+    shared: &'a Shared<'a>,
+    chunk: ParticleChunkFn,
+    kin: &'a Kinematics<'a>,
+}
+
+impl Mover<'_> {
+    /// Moves the block's next chunks that lie wholly below disc `below`, but for
+    /// the deferred ones (left to [`Engine::move_deferred`]).
+    fn move_chunks(&self, out: &mut Accumulator, own: &mut OwnChunks, below: usize) {
+        let kin = self.kin;
+        let n = kin.x.len();
+        while own.next < own.sums.len() {
+            let k = own.first + own.next;
+            let (start, end) = (k * CHUNK, ((k + 1) * CHUNK).min(n));
+            if end > below {
+                break;
+            }
+            if !own.deferred[own.next] {
+                let (lo, hi) = (start - out.first_disc, end - out.first_disc);
+                let r = start..end;
+                // SAFETY: nobody else reads or writes these discs until the step's
+                // blocks are done. This block's pairs left read discs from `below`
+                // on. Another block's pairs read discs of their own block and the j
+                // discs of their cross pairs, which lie in deferred chunks; no other
+                // block moves a disc of this one.
+                let (x, y, vx, vy, omega) = unsafe {
+                    (
+                        exclusive(&kin.x[r.clone()]),
+                        exclusive(&kin.y[r.clone()]),
+                        exclusive(&kin.vx[r.clone()]),
+                        exclusive(&kin.vy[r.clone()]),
+                        exclusive(&kin.omega[r]),
+                    )
+                };
+                let springs = if own.wall_xi.is_empty() {
+                    &mut [][..]
+                } else {
+                    &mut own.wall_xi[lo * WALLS..hi * WALLS]
+                };
+                own.sums[own.next] = (self.chunk)(
+                    self.shared,
+                    start,
+                    x,
+                    y,
+                    vx,
+                    vy,
+                    &mut out.fx[lo..hi],
+                    &mut out.fy[lo..hi],
+                    omega,
+                    &mut out.torque[lo..hi],
+                    springs,
+                );
+            }
+            own.next += 1;
+        }
+    }
 }
 
 /// The block's cross-pair slots, filled in pair order: force and torque on j.
@@ -891,7 +1079,6 @@ struct ChunkTask<'c, 'a> {
     xi: &'c mut [f64],
     fx: &'c mut [f64],
     fy: &'c mut [f64],
-    broke: &'c mut [u8],
     out: &'c mut Accumulator<'a>,
     g: &'c mut Geometry,
     before: ContactSums,
@@ -940,7 +1127,6 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
         xi,
         fx,
         fy,
-        broke,
         out,
         g,
         before,
@@ -952,7 +1138,7 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
     // the per-pair arrays cut to the chunk's length: no bounds checks on them below
     let n = ci.len();
     let (cj, bonded, xi) = (&cj[..n], &mut bonded[..n], &mut xi[..n]);
-    let (fx, fy, broke) = (&mut fx[..n], &mut fy[..n], &mut broke[..n]);
+    let (fx, fy) = (&mut fx[..n], &mut fy[..n]);
     // the particle arrays cut to one length: one check per pair covers every read
     let np = p.x.len();
     let (px, py, pvx, pvy) = (&p.x[..np], &p.y[..np], &p.vx[..np], &p.vy[..np]);
@@ -979,6 +1165,7 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
         let (done, touch, ratio) = vector_geometry(
             lanes,
             p,
+            first + nb,
             ROTATION,
             DAMPED,
             vector_law,
@@ -993,8 +1180,8 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
             let t = k - t0;
             let (i, j) = (ci[k] as usize, cj[k] as usize);
             assert!(i < np && j < np, "pair ({i}, {j}) out of range");
-            let dx = px[i] - px[j];
-            let dy = py[i] - py[j];
+            let dx = px[i].get() - px[j].get();
+            let dy = py[i].get() - py[j].get();
             let d2 = dx * dx + dy * dy;
             let (ai, aj) = (prad[i], prad[j]);
             let sum = ai + aj;
@@ -1009,12 +1196,12 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
             let (nx, ny) = (dx / d, dy / d);
             let (tx, ty) = (-ny, nx);
             let delta = sum - d;
-            let dvx = pvx[i] - pvx[j];
-            let dvy = pvy[i] - pvy[j];
+            let dvx = pvx[i].get() - pvx[j].get();
+            let dvy = pvy[i].get() - pvy[j].get();
             let (li, lj) = (ai - 0.5 * delta, aj - 0.5 * delta);
             let mut vt = dvx * tx + dvy * ty;
             if ROTATION {
-                vt -= li * pomega[i] + lj * pomega[j];
+                vt -= li * pomega[i].get() + lj * pomega[j].get();
             }
             g.nx[t] = nx;
             g.ny[t] = ny;
@@ -1055,10 +1242,21 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
                 let (tx, ty) = (-ny, nx);
                 let (f, br) = pair_force(law, &mut bonded[k], &mut xi[k], delta, g.vt[t], dt);
                 if let Some(mode) = br {
-                    broke[k] = match mode {
-                        BreakMode::Tensile => 1,
-                        BreakMode::Shear => 2,
-                    };
+                    // at the positions of this step, which no disc of the pair
+                    // has left yet
+                    let (x_m, y_m) = contact_point_of(
+                        (px[i].get(), py[i].get(), prad[i]),
+                        (px[j].get(), py[j].get(), prad[j]),
+                    );
+                    out.breaks.push(BreakEvent {
+                        step: out.stamp.0,
+                        time_s: out.stamp.1,
+                        x_m,
+                        y_m,
+                        mode,
+                        i: i as u32,
+                        j: j as u32,
+                    });
                     s.breaks += 1;
                 }
                 let mut f_n = f.f_n;
@@ -1141,6 +1339,7 @@ fn vector_lanes_available() -> usize {
 fn vector_geometry(
     lanes: usize,
     p: &Kinematics,
+    i_end: usize,
     rotation: bool,
     normal_velocity: bool,
     law: Option<(&Law, f64, &mut [f64])>,
@@ -1159,6 +1358,7 @@ fn vector_geometry(
             vy: p.vy,
             omega: p.omega,
             radius: p.radius,
+            i_end,
         };
         let mut out = x86::Out {
             open: &mut g.open,
@@ -1196,7 +1396,18 @@ fn vector_geometry(
         };
         return (done.pairs, done.touched, done.max_overlap_ratio);
     }
-    let _ = (lanes, p, rotation, normal_velocity, law, ci, cj, bonded, g);
+    let _ = (
+        lanes,
+        p,
+        i_end,
+        rotation,
+        normal_velocity,
+        law,
+        ci,
+        cj,
+        bonded,
+        g,
+    );
     (0, false, 0.0)
 }
 
@@ -1253,7 +1464,9 @@ impl Default for Geometry {
 struct Shared<'a> {
     cfg: &'a EngineConfig,
     walls: &'a [Wall; WALLS],
-    contacts: &'a Contacts,
+    /// The forces the cross pairs parked, for the deferred chunks (`None`: the
+    /// chunk has no cross slots).
+    cross: Option<Cross<'a>>,
     radius: &'a [f64],
     mass: &'a [f64],
     inv_mass: &'a [f64],
@@ -1262,6 +1475,16 @@ struct Shared<'a> {
     y_ref: &'a [f64],
     /// Discs at a time the pass may take ([`Engine::vector_lanes`]).
     lanes: usize,
+}
+
+/// The cross slots of the pair table (see [`Contacts`]).
+#[derive(Clone, Copy)]
+struct Cross<'a> {
+    start: &'a [u32],
+    of: &'a [u32],
+    fx: &'a [f64],
+    fy: &'a [f64],
+    torque: &'a [f64],
 }
 
 #[inline(always)]
@@ -1309,7 +1532,6 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
     wall_xi: &mut [f64],
 ) -> ParticleSums {
     let cfg = sh.cfg;
-    let c = sh.contacts;
     let dt = cfg.dt;
     let n = x.len();
     let end = start + n;
@@ -1332,13 +1554,12 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
     let inv_inertia = &sh.inv_inertia[start..end];
     let (x_ref, y_ref) = (&sh.x_ref[start..end], &sh.y_ref[start..end]);
     // the forces of cross pairs on this chunk's discs (none below PARALLEL_MIN)
-    let cross = !c.cross_start.is_empty();
-    let cross_start = if cross {
-        &c.cross_start[start..=end]
-    } else {
-        &[]
+    let c = sh.cross.filter(|c| !c.start.is_empty());
+    let cross = c.is_some();
+    let (cross_start, cross_of, cross_fx, cross_fy, cross_tq) = match c {
+        Some(c) => (&c.start[start..=end], c.of, c.fx, c.fy, c.torque),
+        None => (&[][..], &[][..], &[][..], &[][..], &[][..]),
     };
-    let (cross_fx, cross_fy, cross_tq) = (&c.cross_fx[..], &c.cross_fy[..], &c.cross_torque[..]);
     // only the active walls, in wall order (two during a compression test)
     let mut active = [0usize; WALLS];
     let mut n_active = 0;
@@ -1423,7 +1644,7 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
             let (mut f_x, mut f_y) = (fx[k], fy[k]);
             let mut tq = if ROTATION { torque[k] } else { 0.0 };
             if cross {
-                let slots = &c.cross_of[cross_start[k] as usize..cross_start[k + 1] as usize];
+                let slots = &cross_of[cross_start[k] as usize..cross_start[k + 1] as usize];
                 for &slot in slots {
                     let slot = slot as usize;
                     f_x -= cross_fx[slot];

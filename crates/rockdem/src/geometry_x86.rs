@@ -13,15 +13,20 @@
 use std::arch::x86_64::*;
 
 use crate::contact::Law;
+use crate::shared::SharedF64;
 
 /// The particle arrays the pass reads, all of one length `len`.
 pub(crate) struct Discs<'a> {
-    pub x: &'a [f64],
-    pub y: &'a [f64],
-    pub vx: &'a [f64],
-    pub vy: &'a [f64],
-    pub omega: &'a [f64],
+    pub x: &'a [SharedF64],
+    pub y: &'a [SharedF64],
+    pub vx: &'a [SharedF64],
+    pub vy: &'a [SharedF64],
+    pub omega: &'a [SharedF64],
     pub radius: &'a [f64],
+    /// The end of the block's discs: an i disc comes from a load of eight only
+    /// if all eight lie below it (the discs beyond may be another block's, which
+    /// another thread moves meanwhile).
+    pub i_end: usize,
 }
 
 /// Where the pass writes the geometry of pair `t` of the tile (see `engine.rs`).
@@ -159,8 +164,9 @@ pub(crate) unsafe fn geometry(
 ) -> Done {
     let np = p.x.len();
     let m = whole_groups(p, ci, cj, bonded, out, 4);
-    let (px, py, pvx, pvy) = (p.x.as_ptr(), p.y.as_ptr(), p.vx.as_ptr(), p.vy.as_ptr());
-    let (pom, prad) = (p.omega.as_ptr(), p.radius.as_ptr());
+    let (px, py) = (p.x.as_ptr().cast::<f64>(), p.y.as_ptr().cast::<f64>());
+    let (pvx, pvy) = (p.vx.as_ptr().cast::<f64>(), p.vy.as_ptr().cast::<f64>());
+    let (pom, prad) = (p.omega.as_ptr().cast::<f64>(), p.radius.as_ptr());
     // the largest valid index, for the unsigned range test of four indices
     let last = _mm_set1_epi32(np.saturating_sub(1) as i32);
     let half = _mm256_set1_pd(0.5);
@@ -319,8 +325,9 @@ pub(crate) unsafe fn geometry8(
     let magnitude = _mm512_set1_epi64(i64::MAX);
     let fzero = _mm512_setzero_pd();
     let mut max_ratio = fzero;
-    let (px, py, pvx, pvy) = (p.x.as_ptr(), p.y.as_ptr(), p.vx.as_ptr(), p.vy.as_ptr());
-    let (pom, prad) = (p.omega.as_ptr(), p.radius.as_ptr());
+    let (px, py) = (p.x.as_ptr().cast::<f64>(), p.y.as_ptr().cast::<f64>());
+    let (pvx, pvy) = (p.vx.as_ptr().cast::<f64>(), p.vy.as_ptr().cast::<f64>());
+    let (pom, prad) = (p.omega.as_ptr().cast::<f64>(), p.radius.as_ptr());
     let last = _mm256_set1_epi32(np.saturating_sub(1) as i32);
     let seven = _mm256_set1_epi32(7);
     let half = _mm512_set1_pd(0.5);
@@ -342,7 +349,7 @@ pub(crate) unsafe fn geometry8(
         // gather of eight costs several times a load).
         let i0 = ci[t];
         let off = _mm256_sub_epi32(vi, _mm256_set1_epi32(i0 as i32));
-        let near = i0 as usize + 8 <= np
+        let near = i0 as usize + 8 <= np.min(p.i_end)
             && _mm256_movemask_epi8(_mm256_cmpeq_epi32(_mm256_min_epu32(off, seven), off)) == -1;
         let lane = _mm512_cvtepu32_epi64(off);
         // The j discs by eight loads each, put together in a register: on Zen 4

@@ -20,6 +20,7 @@ pub mod particles;
 pub mod run;
 pub mod runaway;
 pub mod sample;
+mod shared;
 pub mod stress;
 pub mod study;
 pub mod ucs;

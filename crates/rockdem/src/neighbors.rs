@@ -18,9 +18,9 @@
 //! [`PARALLEL_MIN`], at most [`MAX_BLOCKS`]). A block owns the pairs whose i it holds, a contiguous run of
 //! the sorted table, and adds their forces into its own discs as it goes, in pair
 //! order. A pair whose j lies in a later block is a *cross pair*: its force on j is
-//! parked in a slot of its own and added by j's block in the particle pass, so no
-//! two blocks ever write the same disc and the sums do not depend on the number of
-//! threads.
+//! parked in a slot of its own and added when j is moved (after every block is
+//! done with the step's pairs), so no two blocks ever write the same disc and the
+//! sums do not depend on the number of threads.
 
 use crate::particles::Particles;
 
@@ -40,10 +40,10 @@ pub struct Contacts {
     /// Zero after a rebuild until then.
     pub fx: Vec<f64>,
     pub fy: Vec<f64>,
-    /// Break of the last step: 0 none, 1 tensile, 2 shear.
-    pub broke: Vec<u8>,
     /// The pairs of block b are `block_pairs[b]..block_pairs[b + 1]`.
     pub block_pairs: Vec<u32>,
+    /// The number of discs the blocks were cut for.
+    pub block_discs: usize,
     /// The cross-pair slots filled by block b are `block_cross[b]..block_cross[b + 1]`,
     /// one per cross pair in pair order.
     pub block_cross: Vec<u32>,
@@ -77,7 +77,6 @@ impl Contacts {
         self.xi.clear();
         self.fx.clear();
         self.fy.clear();
-        self.broke.clear();
         self.block_pairs.clear();
         self.block_cross.clear();
         self.cross_fx.clear();
@@ -227,7 +226,6 @@ impl NeighborSearch {
         // as after a rebuild: no pair force until the next step writes them
         c.fx = vec![0.0; m];
         c.fy = vec![0.0; m];
-        c.broke = vec![0; m];
         build_blocks(p.len(), c);
     }
 
@@ -264,7 +262,6 @@ impl NeighborSearch {
         // of a rebuild is two tables of pair states, not two whole tables.
         c.fx = Vec::new();
         c.fy = Vec::new();
-        c.broke = Vec::new();
         c.cross_fx = Vec::new();
         c.cross_fy = Vec::new();
         c.cross_torque = Vec::new();
@@ -402,7 +399,6 @@ impl NeighborSearch {
         trim(&mut new.xi);
         new.fx.resize(m, 0.0);
         new.fy.resize(m, 0.0);
-        new.broke.resize(m, 0);
         build_blocks(n, &mut new);
         *c = new;
         dropped
@@ -426,18 +422,35 @@ pub const MIN_BLOCK: usize = 4096;
 pub const MAX_BLOCKS: usize = 64;
 
 /// Discs per block for a sample of `n`: a function of `n` only, so that the sums
-/// do not depend on the number of threads.
+/// do not depend on the number of threads. Above [`PARALLEL_MIN`] a whole number
+/// of the particle pass's chunks ([`crate::engine::CHUNK`]), so that each block
+/// moves whole chunks of its discs.
 pub fn block_len(n: usize) -> usize {
     if n < PARALLEL_MIN {
         n.max(1)
     } else {
-        MIN_BLOCK.max(n.div_ceil(MAX_BLOCKS))
+        MIN_BLOCK
+            .max(n.div_ceil(MAX_BLOCKS))
+            .next_multiple_of(crate::engine::CHUNK)
     }
 }
 
 /// Cuts the sorted table into the blocks of [`block_len`] and lists the cross
 /// pairs.
+///
+/// # Panics
+/// If the table is not sorted by `(i, j)` with `i < j < n` for every pair: the
+/// engine's blocks rest on it (each block's pairs read discs of its own and, as
+/// j, of later blocks only).
 pub fn build_blocks(n: usize, c: &mut Contacts) {
+    for k in 0..c.len() {
+        let (i, j) = (c.i[k], c.j[k]);
+        assert!(
+            i < j && (j as usize) < n && (k == 0 || (c.i[k - 1], c.j[k - 1]) < (i, j)),
+            "pair {k} ({i}, {j}): the table must be sorted, with i < j < {n}"
+        );
+    }
+    c.block_discs = n;
     let len = block_len(n);
     let blocks = n.div_ceil(len);
     let block_of = |p: u32| p as usize / len;
