@@ -163,6 +163,8 @@ pub(crate) struct ParticleSums {
     /// last searched.
     max_disp_sq: f64,
     second_disp_sq: f64,
+    /// The largest squared speed after the step, (m/s)^2.
+    max_speed_sq: f64,
     wall_fx: [f64; WALLS],
     wall_fy: [f64; WALLS],
     wall_touching: [u32; WALLS],
@@ -181,6 +183,7 @@ impl ParticleSums {
         let low = self.max_disp_sq.min(s.max_disp_sq);
         self.max_disp_sq = self.max_disp_sq.max(s.max_disp_sq);
         self.second_disp_sq = low.max(self.second_disp_sq).max(s.second_disp_sq);
+        self.max_speed_sq = self.max_speed_sq.max(s.max_speed_sq);
         for w in 0..WALLS {
             self.wall_fx[w] += s.wall_fx[w];
             self.wall_fy[w] += s.wall_fy[w];
@@ -245,6 +248,12 @@ pub struct Engine {
     /// Work done on the particles by the moving walls since the start, J.
     wall_work: f64,
     needs_rebuild: bool,
+    /// Whether the next step forms the displacements from the references, an
+    /// upper bound on the rebuild rule's sum of the two largest, m, and the
+    /// steps since they were last formed ([`Engine::watch_displacements`]).
+    check_displacements: bool,
+    displacement_bound: f64,
+    steps_unformed: u32,
     /// Pairs at a time in the contact law's geometry, and discs at a time in the
     /// particle pass: 8 (AVX-512: both passes), 4 (AVX2: the geometry) or 1 (the
     /// scalar loops). It starts at the widest this CPU has, and a wider setting
@@ -310,6 +319,9 @@ impl Engine {
             fault: None,
             friction_step: None,
             needs_rebuild: true,
+            check_displacements: true,
+            displacement_bound: 0.0,
+            steps_unformed: 0,
             vector_lanes: vector_lanes_available(),
             contact_sums: Vec::new(),
             particle_sums: Vec::new(),
@@ -349,6 +361,7 @@ impl Engine {
         let dropped = self.search.rebuild(&self.particles, &mut self.contacts);
         self.log_dropped(dropped);
         self.needs_rebuild = false;
+        self.check_displacements = true;
     }
 
     /// Brings the pair table up to date: the few discs that moved fast searched
@@ -361,6 +374,7 @@ impl Engine {
         let dropped = self.search.refresh(&self.particles, &mut self.contacts);
         self.log_dropped(dropped);
         self.needs_rebuild = false;
+        self.check_displacements = true;
     }
 
     /// Logs the bonded pairs a rebuild dropped as tensile breaks.
@@ -415,21 +429,24 @@ impl Engine {
     /// Advances the state by one time step (see the module docs for the order) and
     /// forms every figure of [`Engine::stats`].
     pub fn step(&mut self) {
-        self.advance(true);
+        self.advance(true, true);
     }
 
     /// One step. `measure`: also form the force ratio and the mean contact force
     /// (two square roots per loaded pair and one per disc, a fifth of the step's
     /// cost), which only the checks between runs read; the kinetic energy, the
-    /// overlap and the wall forces are formed on every step.
-    fn advance(&mut self, measure: bool) {
+    /// overlap and the wall forces are formed on every step. `first`: the first
+    /// step of a call, after which the state may have been changed from outside:
+    /// it forms the displacements.
+    fn advance(&mut self, measure: bool, first: bool) {
         if self.needs_rebuild {
             self.refresh_neighbors();
         }
+        let displacements = self.check_displacements || first;
         let (csum, psum) = if measure {
-            self.passes::<true>()
+            self.passes::<true>(displacements)
         } else {
-            self.passes::<false>()
+            self.passes::<false>(displacements)
         };
         if csum.breaks > 0 {
             self.log_breaks();
@@ -467,16 +484,15 @@ impl Engine {
                 self.wall_work -= (psum.wall_fx[w] * vx + psum.wall_fy[w] * vy) * self.config.dt;
             }
         }
-        self.needs_rebuild = self
-            .search
-            .needs_rebuild(psum.max_disp_sq, psum.second_disp_sq);
+        self.watch_displacements(displacements, &psum);
         if self.fault.is_none() {
             let st = &self.stats;
             // a non-finite force makes the velocity and so the kinetic energy
             // non-finite in the same step: the energy check sees it on every step
             if !(st.kinetic_energy.is_finite()
                 && (!measure || st.force_ratio.is_finite())
-                && psum.max_disp_sq.is_finite())
+                && psum.max_disp_sq.is_finite()
+                && psum.max_speed_sq.is_finite())
             {
                 self.fault = Some(Fault {
                     step: self.step,
@@ -506,7 +522,7 @@ impl Engine {
     pub fn run(&mut self, n: u64) -> u64 {
         let start = self.step;
         for k in 0..n {
-            self.advance(k + 1 == n);
+            self.advance(k + 1 == n, k == 0);
             if self.fault.is_some() {
                 break;
             }
@@ -514,12 +530,48 @@ impl Engine {
         self.step - start
     }
 
+    /// Decides, after a step, whether the pair table needs a rebuild and whether
+    /// the next step forms the discs' displacements from their references.
+    ///
+    /// The rebuild rule reads the two largest displacements, `sqrt(max_sq) +
+    /// sqrt(second_sq) > skin`. Forming them reads two arrays of references, 16
+    /// bytes a disc, on every step. In a step a disc moves by `dt |v|`, so the
+    /// sum grows by at most `2 dt v_max`: from a step that formed it, the steps
+    /// after it add that bound instead and skip the references, while even twice
+    /// the last step's largest speed keeps the bound below the skin (less a
+    /// millionth, for the rounding of the positions; and at most 1000 steps in
+    /// a row). Then a step forms the displacements again and the rule reads them,
+    /// so a rebuild comes at the step the rule alone would give it. Only a step
+    /// whose largest speed more than doubled can pass the skin on the bound
+    /// alone; it rebuilds then, which costs a rebuild and changes no bit (the
+    /// table's extra pairs change no force).
+    fn watch_displacements(&mut self, formed: bool, psum: &ParticleSums) {
+        let skin = self.search.skin;
+        // false for a NaN, which then checks and rebuilds
+        let within_skin = |sum: f64| sum <= skin * (1.0 - 1e-6);
+        let step_move = self.config.dt * psum.max_speed_sq.sqrt();
+        if formed {
+            self.needs_rebuild = self
+                .search
+                .needs_rebuild(psum.max_disp_sq, psum.second_disp_sq);
+            self.displacement_bound = psum.max_disp_sq.sqrt() + psum.second_disp_sq.sqrt();
+            self.steps_unformed = 0;
+        } else {
+            self.displacement_bound += 2.0 * step_move;
+            self.steps_unformed += 1;
+            self.needs_rebuild = !within_skin(self.displacement_bound);
+        }
+        self.check_displacements = self.needs_rebuild
+            || self.steps_unformed >= 1000
+            || !within_skin(self.displacement_bound + 4.0 * step_move);
+    }
+
     /// The contact law and the motion of one step (see the module docs). Each
     /// block applies the law to its pairs chunk by chunk of the table and moves
     /// each chunk of its discs as soon as no pair left reads it (while its arrays
     /// are still in cache); the chunks that an earlier block's cross pairs act on
     /// are moved once every block is done. Returns the sums of both.
-    fn passes<const MEASURE: bool>(&mut self) -> (ContactSums, ParticleSums) {
+    fn passes<const MEASURE: bool>(&mut self, displacements: bool) -> (ContactSums, ParticleSums) {
         let n = self.particles.len();
         if self.config.mu_wall > 0.0 && self.wall_xi.len() != n * WALLS {
             // friction switched on after the engine was made: springs from zero
@@ -581,6 +633,7 @@ impl Engine {
                 inv_inertia: &p.inv_inertia,
                 x_ref,
                 y_ref,
+                displacements,
                 lanes,
             };
             let mover = Mover {
@@ -612,7 +665,7 @@ impl Engine {
             }
         }
         if self.deferred.contains(&true) {
-            self.move_deferred(chunk);
+            self.move_deferred(chunk, displacements);
         }
         let mut csum = ContactSums::default();
         for s in &self.contact_sums {
@@ -627,7 +680,7 @@ impl Engine {
 
     /// Moves the deferred chunks of the step, with the forces their cross pairs
     /// parked.
-    fn move_deferred(&mut self, chunk: ParticleChunkFn) {
+    fn move_deferred(&mut self, chunk: ParticleChunkFn, displacements: bool) {
         let n = self.particles.len();
         // each chunk's wall springs, or none (an empty slice) without wall friction
         let springs: Vec<&mut [f64]> = if self.wall_xi.is_empty() {
@@ -653,6 +706,7 @@ impl Engine {
             inv_inertia: &pp.inv_inertia,
             x_ref: self.search.reference().0,
             y_ref: self.search.reference().1,
+            displacements,
             lanes: self.vector_lanes,
         };
         let deferred = &self.deferred;
@@ -1473,6 +1527,8 @@ struct Shared<'a> {
     inv_inertia: &'a [f64],
     x_ref: &'a [f64],
     y_ref: &'a [f64],
+    /// Form the displacements from the references (else only the speeds).
+    displacements: bool,
     /// Discs at a time the pass may take ([`Engine::vector_lanes`]).
     lanes: usize,
 }
@@ -1574,6 +1630,8 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
     // the per-particle sums live in registers, not in `s`, through the loop
     let (mut unbalanced_sum, mut kinetic) = (0.0f64, 0.0f64);
     let (mut max_disp_sq, mut second_disp_sq) = (0.0f64, 0.0f64);
+    let mut max_speed_sq = 0.0f64;
+    let displacements = sh.displacements;
     // A loading step's common case eight discs at a time, where the CPU has
     // AVX-512: the same operations in each lane, the same bits. It stops at each
     // group of eight in which a disc touches a wall or has cross slots; the loop
@@ -1604,6 +1662,7 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
                     kinetic,
                     max_disp_sq,
                     second_disp_sq,
+                    max_speed_sq,
                 };
                 let mut chunk = crate::motion_x86::Chunk {
                     x: &mut x[..],
@@ -1623,13 +1682,18 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
                     dt,
                     g: cfg.g,
                     gamma: cfg.damping.gamma,
+                    displacements,
                 };
                 // SAFETY: the CPU has AVX-512F (tested above, a cached flag)
                 let stop = unsafe {
                     crate::motion_x86::local_damped(&mut chunk, at, planes, &k, &mut sums)
                 };
-                (kinetic, max_disp_sq, second_disp_sq) =
-                    (sums.kinetic, sums.max_disp_sq, sums.second_disp_sq);
+                (kinetic, max_disp_sq, second_disp_sq, max_speed_sq) = (
+                    sums.kinetic,
+                    sums.max_disp_sq,
+                    sums.second_disp_sq,
+                    sums.max_speed_sq,
+                );
                 (stop, (stop + crate::motion_x86::LANES).min(n))
             } else {
                 (at, n)
@@ -1725,7 +1789,17 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
             } else {
                 0.0
             };
-            kinetic += 0.5 * m * (vx[k] * vx[k] + vy[k] * vy[k]) + rot;
+            let speed_sq = vx[k] * vx[k] + vy[k] * vy[k];
+            kinetic += 0.5 * m * speed_sq + rot;
+            // a select, as below (a NaN is skipped)
+            max_speed_sq = if speed_sq > max_speed_sq {
+                speed_sq
+            } else {
+                max_speed_sq
+            };
+            if !displacements {
+                continue;
+            }
             let (ddx, ddy) = (x[k] - x_ref[k], y[k] - y_ref[k]);
             // the two largest without a branch (selects, not f64::max, which would
             // add NaN tests; a NaN is skipped). Branches on "a new maximum" were 9 %
@@ -1753,5 +1827,6 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
     s.kinetic = kinetic;
     s.max_disp_sq = max_disp_sq;
     s.second_disp_sq = second_disp_sq;
+    s.max_speed_sq = max_speed_sq;
     s
 }

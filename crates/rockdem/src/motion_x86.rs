@@ -45,6 +45,8 @@ pub(crate) struct Constants {
     pub g: f64,
     /// Local damping coefficient.
     pub gamma: f64,
+    /// Form the displacements since the references (else only the speeds).
+    pub displacements: bool,
 }
 
 /// The sums the pass carries from disc to disc.
@@ -52,6 +54,7 @@ pub(crate) struct Sums {
     pub kinetic: f64,
     pub max_disp_sq: f64,
     pub second_disp_sq: f64,
+    pub max_speed_sq: f64,
 }
 
 /// Moves the chunk's discs from `from` on, eight at a time, up to the first
@@ -95,6 +98,7 @@ pub(crate) unsafe fn local_damped(
     // the two largest squared displacements, lane by lane
     let mut max_v = zero;
     let mut second_v = zero;
+    let mut speed_v = zero;
     let mut terms = [0.0f64; LANES];
     let mut at = from;
     while at + LANES <= n {
@@ -159,26 +163,42 @@ pub(crate) unsafe fn local_damped(
         for t in terms {
             s.kinetic += t;
         }
-        let ddx = _mm512_sub_pd(x, _mm512_loadu_pd(c.x_ref.as_ptr().add(at)));
-        let ddy = _mm512_sub_pd(y, _mm512_loadu_pd(c.y_ref.as_ptr().add(at)));
-        let d = _mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy));
-        // the scalar pass's selects, lane by lane (a NaN is skipped)
-        let new_max = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(d, max_v);
-        let low = _mm512_mask_blend_pd(new_max, d, max_v);
-        max_v = _mm512_mask_blend_pd(new_max, max_v, d);
-        second_v = _mm512_mask_blend_pd(
-            _mm512_cmp_pd_mask::<_CMP_GT_OQ>(low, second_v),
-            second_v,
-            low,
+        // the largest speed, lane by lane, with the scalar pass's select
+        speed_v = _mm512_mask_blend_pd(
+            _mm512_cmp_pd_mask::<_CMP_GT_OQ>(speed2, speed_v),
+            speed_v,
+            speed2,
         );
+        if k.displacements {
+            let ddx = _mm512_sub_pd(x, _mm512_loadu_pd(c.x_ref.as_ptr().add(at)));
+            let ddy = _mm512_sub_pd(y, _mm512_loadu_pd(c.y_ref.as_ptr().add(at)));
+            let d = _mm512_add_pd(_mm512_mul_pd(ddx, ddx), _mm512_mul_pd(ddy, ddy));
+            // the scalar pass's selects, lane by lane (a NaN is skipped)
+            let new_max = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(d, max_v);
+            let low = _mm512_mask_blend_pd(new_max, d, max_v);
+            max_v = _mm512_mask_blend_pd(new_max, max_v, d);
+            second_v = _mm512_mask_blend_pd(
+                _mm512_cmp_pd_mask::<_CMP_GT_OQ>(low, second_v),
+                second_v,
+                low,
+            );
+        }
         at += LANES;
     }
     // the lanes' two largest into the chunk's: the two largest of a set do not
     // depend on the order they are met in
-    let mut lanes = [[0.0f64; LANES]; 2];
+    let mut lanes = [[0.0f64; LANES]; 3];
+    _mm512_storeu_pd(lanes[2].as_mut_ptr(), speed_v);
+    for v in lanes[2] {
+        s.max_speed_sq = if v > s.max_speed_sq {
+            v
+        } else {
+            s.max_speed_sq
+        };
+    }
     _mm512_storeu_pd(lanes[0].as_mut_ptr(), max_v);
     _mm512_storeu_pd(lanes[1].as_mut_ptr(), second_v);
-    for d in lanes.into_iter().flatten() {
+    for d in lanes[..2].iter().flatten().copied() {
         let low = if d > s.max_disp_sq { s.max_disp_sq } else { d };
         s.max_disp_sq = if d > s.max_disp_sq { d } else { s.max_disp_sq };
         s.second_disp_sq = if low > s.second_disp_sq {

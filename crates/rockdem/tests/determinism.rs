@@ -202,12 +202,10 @@ fn assert_table_holds_every_pair_within(
     within
 }
 
-/// The rebuild rule never lets a pair come within d_crit unseen: discs of a loose
-/// square grid fly about with random velocities, a few of them fast enough to
-/// cross their neighbours' skin in a handful of steps, and before every step
-/// every pair whose gap is at most d_crit is in the table the step will use.
-#[test]
-fn no_pair_comes_within_reach_unseen() {
+/// A loose square grid of discs without gravity or damping, flying about with
+/// random velocities: each drifts a skin in 20 steps, so two that meet head on
+/// close a skin in 10.
+fn flying_grid() -> Engine {
     use rand::{Rng, SeedableRng};
     let mut p = Params::default();
     p.gravity.g = 0.0;
@@ -228,15 +226,22 @@ fn no_pair_comes_within_reach_unseen() {
         Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
         rockdem::sample::test_config(&p),
     );
-    let (dt, reach) = (e.config.dt, e.config.law.dcrit);
-    let skin = e.config.skin;
+    let speed = 0.05 * e.config.skin / e.config.dt;
     for q in 0..e.particles.len() {
-        // each drifts a skin in 20 steps: two that meet head on close a skin in 10
-        let speed = 0.05 * skin / dt;
         let angle = rng.gen_range(0.0..std::f64::consts::TAU);
         e.particles.vx[q] = speed * angle.cos();
         e.particles.vy[q] = speed * angle.sin();
     }
+    e
+}
+
+/// The rebuild rule never lets a pair come within d_crit unseen: in the flying
+/// grid, before every step every pair whose gap is at most d_crit is in the
+/// table the step will use.
+#[test]
+fn no_pair_comes_within_reach_unseen() {
+    let mut e = flying_grid();
+    let reach = e.config.law.dcrit;
     let mut touching = 0;
     for _ in 0..1000 {
         let (x, y, r) = (
@@ -250,6 +255,24 @@ fn no_pair_comes_within_reach_unseen() {
     }
     assert!(touching > 50, "the discs should meet: {touching} contacts");
     assert!(e.search.rebuilds > 50, "{} rebuilds", e.search.rebuilds);
+}
+
+/// The steps of a run skip the discs' displacements while a bound on their moves
+/// keeps the rebuild rule's sum below the skin (`Engine::run`); they rebuild the
+/// table as often, and as many discs alone, as steps that each form them
+/// (`Engine::step` does), so they see every pair the test above sees.
+#[test]
+fn a_run_rebuilds_the_table_as_often_as_steps_that_each_check_it() {
+    let mut checked = flying_grid();
+    for _ in 0..1000 {
+        checked.step();
+    }
+    let mut run = flying_grid();
+    run.run(1000);
+    let counts = |e: &Engine| (e.search.rebuilds, e.search.partial_searches);
+    assert!(checked.search.rebuilds > 50);
+    assert_eq!(counts(&run), counts(&checked));
+    assert_eq!(bits(&run.particles.x), bits(&checked.particles.x));
 }
 
 /// A square grid of `side` x `side` discs 32 m apart (radii of Table 1), drifting
