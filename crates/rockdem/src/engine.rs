@@ -156,7 +156,7 @@ impl ContactSums {
 
 /// Sums over one chunk of the particle pass.
 #[derive(Debug, Clone, Copy, Default)]
-pub(crate) struct ParticleSums {
+struct ParticleSums {
     unbalanced_sum: f64,
     kinetic: f64,
     /// The largest and the second largest squared displacement since the disc was
