@@ -689,6 +689,7 @@ impl Engine {
             self.wall_xi.chunks_mut(CHUNK * WALLS).collect()
         };
         let c = &self.contacts;
+        let (x_ref, y_ref) = self.search.reference();
         let pp = &mut self.particles;
         let shared = Shared {
             cfg: &self.config,
@@ -704,8 +705,8 @@ impl Engine {
             mass: &pp.mass,
             inv_mass: &pp.inv_mass,
             inv_inertia: &pp.inv_inertia,
-            x_ref: self.search.reference().0,
-            y_ref: self.search.reference().1,
+            x_ref,
+            y_ref,
             displacements,
             lanes: self.vector_lanes,
         };

@@ -185,20 +185,22 @@ pub(crate) unsafe fn local_damped(
         }
         at += LANES;
     }
-    // the lanes' two largest into the chunk's: the two largest of a set do not
-    // depend on the order they are met in
-    let mut lanes = [[0.0f64; LANES]; 3];
-    _mm512_storeu_pd(lanes[2].as_mut_ptr(), speed_v);
-    for v in lanes[2] {
+    // the lanes' largest speed into the chunk's
+    let mut speeds = [0.0f64; LANES];
+    _mm512_storeu_pd(speeds.as_mut_ptr(), speed_v);
+    for v in speeds {
         s.max_speed_sq = if v > s.max_speed_sq {
             v
         } else {
             s.max_speed_sq
         };
     }
+    // the lanes' two largest into the chunk's: the two largest of a set do not
+    // depend on the order they are met in
+    let mut lanes = [[0.0f64; LANES]; 2];
     _mm512_storeu_pd(lanes[0].as_mut_ptr(), max_v);
     _mm512_storeu_pd(lanes[1].as_mut_ptr(), second_v);
-    for d in lanes[..2].iter().flatten().copied() {
+    for d in lanes.into_iter().flatten() {
         let low = if d > s.max_disp_sq { s.max_disp_sq } else { d };
         s.max_disp_sq = if d > s.max_disp_sq { d } else { s.max_disp_sq };
         s.second_disp_sq = if low > s.second_disp_sq {
