@@ -381,7 +381,6 @@ pub(crate) unsafe fn geometry8(
         let unbonded = _mm512_cmpeq_epi64_mask(_mm512_cvtepu8_epi64(flags), zero);
         let open = unbonded & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(d2, sum2);
         touched |= unbonded & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(d2, sum2);
-        store_open(out.open, t, open, 8);
         let d = _mm512_sqrt_pd(d2);
         let nx = _mm512_div_pd(dx, d);
         let ny = _mm512_div_pd(dy, d);
@@ -406,20 +405,11 @@ pub(crate) unsafe fn geometry8(
             vt = _mm512_sub_pd(vt, spin);
         }
         let a_min = _mm512_min_pd(ai, aj);
-        _mm512_storeu_pd(out.nx.as_mut_ptr().add(t), nx);
-        _mm512_storeu_pd(out.ny.as_mut_ptr().add(t), ny);
-        _mm512_storeu_pd(out.delta.as_mut_ptr().add(t), delta);
-        _mm512_storeu_pd(out.vt.as_mut_ptr().add(t), vt);
-        // the normal relative velocity only for the contact dashpot, its one reader
-        if normal_velocity {
-            let vn = _mm512_add_pd(_mm512_mul_pd(dvx, nx), _mm512_mul_pd(dvy, ny));
-            _mm512_storeu_pd(out.vn.as_mut_ptr().add(t), vn);
-        }
+        // the lever arms for the torques of every pair
         if rotation {
             _mm512_storeu_pd(out.li.as_mut_ptr().add(t), li);
             _mm512_storeu_pd(out.lj.as_mut_ptr().add(t), lj);
         }
-        _mm512_storeu_pd(out.a_min.as_mut_ptr().add(t), a_min);
         // The law of the group's intact bonds and open pairs, as the scalar law
         // does it (`contact::pair_force`): the spring slips by dt v_t; a bond
         // holds unless delta < -d_crit or |xi| >= d_crit; its force is k delta
@@ -455,6 +445,22 @@ pub(crate) unsafe fn geometry8(
             max_ratio = _mm512_mask_max_pd(max_ratio, intact & pressed, ratio, max_ratio);
         }
         store_open(out.ready, t, ready, 8);
+        // The geometry for the scalar law, which reads it for the pairs not ready
+        // only: in a group of eight ready pairs (most groups of a loaded sample)
+        // these stores would be read by no one.
+        if ready != u8::MAX {
+            store_open(out.open, t, open, 8);
+            _mm512_storeu_pd(out.nx.as_mut_ptr().add(t), nx);
+            _mm512_storeu_pd(out.ny.as_mut_ptr().add(t), ny);
+            _mm512_storeu_pd(out.delta.as_mut_ptr().add(t), delta);
+            _mm512_storeu_pd(out.vt.as_mut_ptr().add(t), vt);
+            // the normal relative velocity only for the contact dashpot, its one reader
+            if normal_velocity {
+                let vn = _mm512_add_pd(_mm512_mul_pd(dvx, nx), _mm512_mul_pd(dvy, ny));
+                _mm512_storeu_pd(out.vn.as_mut_ptr().add(t), vn);
+            }
+            _mm512_storeu_pd(out.a_min.as_mut_ptr().add(t), a_min);
+        }
         t += 8;
     }
     Done {
