@@ -30,6 +30,9 @@ pub(crate) struct Discs<'a> {
 }
 
 /// Where the pass writes the geometry of pair `t` of the tile (see `engine.rs`).
+/// [`geometry8`] leaves `open`, `nx`, `ny`, `delta`, `vt`, `vn` and `a_min`
+/// unwritten for a group of eight pairs that are all `ready`: the scalar law,
+/// their one reader, reads them only for the pairs not ready.
 pub(crate) struct Out<'a> {
     pub open: &'a mut [bool],
     pub nx: &'a mut [f64],
