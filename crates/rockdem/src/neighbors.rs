@@ -7,12 +7,12 @@
 //! Its gap can shrink by at most the sum of its two discs' displacements since then,
 //! so while the two largest displacements add up to no more than the skin, no pair
 //! can come within `d_crit` unseen. Once they do, the discs that moved more than a
-//! quarter of the skin are searched again ([`NeighborSearch::refresh`]): a disc or two
-//! thrown off a failing sample alone, the whole table from a cell grid otherwise. The
-//! state is carried across a rebuild by merging the two sorted lists. Which pairs
-//! beyond `d_crit` the table also holds changes no force and no sum (the engine's
-//! tests check this bit for bit), so the skin and the searches set the cost of a
-//! step, never its result.
+//! quarter of the skin are searched again ([`NeighborSearch::refresh`]): up to 64 discs
+//! thrown off a failing sample alone, in the cells around them; the whole table from
+//! a cell grid otherwise. The state is carried across a rebuild by merging the two
+//! sorted lists. Which pairs beyond `d_crit` the table also holds changes no force
+//! and no sum (the engine's tests check this bit for bit), so the skin and the
+//! searches set the cost of a step, never its result.
 //!
 //! The particles are cut into blocks of [`block_len`] discs (one block below
 //! [`PARALLEL_MIN`], at most [`MAX_BLOCKS`]). A block owns the pairs whose i it holds, a contiguous run of
@@ -93,9 +93,10 @@ impl Contacts {
 }
 
 /// The search settings and each disc's reference position (where it was last
-/// searched: at the last rebuild, or by a partial search since). The
-/// cell grid lives only during a rebuild (18 bytes a disc that a step never
-/// reads).
+/// searched: at the last rebuild, or by a partial search since). The cell grid
+/// of a rebuild lives only during it (18 bytes a disc that a step never reads);
+/// the partial searches keep one of their own, of the references, until the next
+/// rebuild (8 bytes a disc or so).
 #[derive(Debug, Clone, Default)]
 pub struct NeighborSearch {
     /// Verlet skin, m.
@@ -113,12 +114,22 @@ pub struct NeighborSearch {
     pub max_fast: usize,
     /// Pairs the partial searches have added since the last rebuild.
     added: usize,
+    /// The references in cells, made by the first partial search after a rebuild.
+    grid: Option<CellGrid>,
+    /// The discs searched again since the grid was made, sorted: their references
+    /// have left the cells the grid holds them in.
+    moved: Vec<u32>,
 }
 
 /// Most discs [`NeighborSearch::refresh`] searches again alone. Each is compared with
-/// every disc (a microsecond or two at 4000 discs, against about 300 for a rebuild of
-/// the whole table), so only a handful are worth it.
-pub const MAX_FAST: usize = 8;
+/// the discs in the cells around it and with the discs searched again since the
+/// last rebuild.
+pub const MAX_FAST: usize = 64;
+
+/// Most discs searched again since the grid of the partial searches was made
+/// before a refresh rebuilds the table (each fast disc is compared with every one
+/// of them).
+pub const MAX_MOVED: usize = 256;
 
 impl NeighborSearch {
     /// A search with skin `skin` (m) keeping pairs with gaps up to `reach + skin`.
@@ -134,18 +145,25 @@ impl NeighborSearch {
     /// Brings the table up to date once [`NeighborSearch::needs_rebuild`] says so.
     /// When at most [`NeighborSearch::max_fast`] discs have moved more than a quarter of the
     /// skin since they were last searched, only they are searched again, against the
-    /// references of all the others: every other disc has moved a quarter of the skin
-    /// at most, so no two of them can close the skin between them, and half the skin
-    /// is left before the next search (with only the discs beyond half the skin
-    /// searched again, the next search came within a step or two). A fast disc's pairs
+    /// references of all the others (those in the cells around each, and those
+    /// searched again since the cells were made): every other disc has moved a
+    /// quarter of the skin at most, so no two of them can close the skin between
+    /// them, and half the skin is left before the next search (with only the discs
+    /// beyond half the skin searched again, the next search came within a step or
+    /// two). A fast disc's pairs
     /// not yet in the table join it, unbonded and at rest, as a rebuild would have
     /// added them; pairs that moved apart stay until the next rebuild (they are open,
-    /// which changes no bit). Otherwise, or once the searches have added more than a
-    /// sixteenth of the table, the whole table is rebuilt ([`NeighborSearch::rebuild`]).
+    /// which changes no bit). Otherwise, once the searches have added more than a
+    /// sixteenth of the table, or once more than [`MAX_MOVED`] discs have been
+    /// searched again, the whole table is rebuilt ([`NeighborSearch::rebuild`]).
     /// Returns the bonded pairs a rebuild dropped (see there).
     pub fn refresh(&mut self, p: &Particles, c: &mut Contacts) -> Vec<(u32, u32)> {
         let n = p.len();
-        if self.x_ref.len() == n && self.added <= c.len() / 16 + 64 && self.max_fast > 0 {
+        if self.x_ref.len() == n
+            && self.added <= c.len() / 16 + 64
+            && self.moved.len() <= MAX_MOVED
+            && self.max_fast > 0
+        {
             let quarter_sq = self.skin * self.skin / 16.0;
             let mut fast = Vec::new();
             for k in 0..n {
@@ -169,7 +187,13 @@ impl NeighborSearch {
 
     /// Searches the discs `fast` again at their current positions (see
     /// [`NeighborSearch::refresh`]): each becomes its own reference and is compared with
-    /// the references of all the discs.
+    /// the references of all the discs that can be within reach of it: those in the
+    /// 3 x 3 cells around it of a grid of the references, and those searched again
+    /// since the grid was made (listed in `moved`, their references out of their
+    /// cells). On the bonded 4096-disc lattice (`cargo bench -p rockdem --bench
+    /// neighbors`) a search of 1, 8 or 64 discs took 8–11, 10–13 and 44–45 µs
+    /// against 15–18, 65–94 and 650–840 µs when each disc was compared with every
+    /// other; a rebuild takes 350–600 µs.
     fn search_again(&mut self, p: &Particles, c: &mut Contacts, fast: &[usize]) {
         self.partial_searches += 1;
         let mut new_pairs: Vec<(u32, u32)> = Vec::new();
@@ -177,9 +201,24 @@ impl NeighborSearch {
             self.x_ref[f] = p.x[f];
             self.y_ref[f] = p.y[f];
         }
+        // The grid of the references is made at the first partial search after a
+        // rebuild (not kept from the rebuild itself: at a million discs that would
+        // add 10 bytes a disc to the peak memory) and kept until the next one; the
+        // discs searched again after it is made are listed as moved.
+        if self.grid.is_none() {
+            self.grid = Some(CellGrid::new(&self.x_ref, &self.y_ref, self.cutoff(p)).0);
+        } else {
+            self.moved.extend(fast.iter().map(|&f| f as u32));
+            self.moved.sort_unstable();
+            self.moved.dedup();
+        }
+        let grid = self.grid.as_ref().expect("made above");
         for &f in fast {
             let (xf, yf, af) = (self.x_ref[f], self.y_ref[f], p.radius[f]);
-            for j in 0..p.len() {
+            // the discs whose references are still in the cells around f's, and
+            // those searched again since the grid was made, wherever they are
+            let near = grid.rows_near(xf, yf).flatten().chain(&self.moved);
+            for j in near.map(|&j| j as usize) {
                 let (dx, dy) = (xf - self.x_ref[j], yf - self.y_ref[j]);
                 let reach = af + p.radius[j] + self.reach + self.skin;
                 if j != f && dx * dx + dy * dy < reach * reach {
@@ -229,6 +268,13 @@ impl NeighborSearch {
         build_blocks(p.len(), c);
     }
 
+    /// The widest distance between the centres of two discs that the table keeps:
+    /// two of the largest radii, the reach and the skin.
+    fn cutoff(&self, p: &Particles) -> f64 {
+        let a_max = p.radius.iter().cloned().fold(0.0, f64::max);
+        2.0 * a_max + self.reach + self.skin
+    }
+
     /// True when the table must be rebuilt before the next step: the largest and
     /// the second largest squared displacement from the discs' references add up
     /// to more than the skin (`sqrt(max_sq) + sqrt(second_sq) > skin`). Against the
@@ -253,6 +299,9 @@ impl NeighborSearch {
         let n = p.len();
         self.rebuilds += 1;
         self.added = 0;
+        // the old grid goes before the new one is made
+        self.grid = None;
+        self.moved.clear();
         self.x_ref.clear();
         self.x_ref.extend_from_slice(&p.x);
         self.y_ref.clear();
@@ -278,78 +327,24 @@ impl NeighborSearch {
             *c = new;
             return dropped;
         }
-        let a_max = p.radius.iter().cloned().fold(0.0, f64::max);
-        let cutoff = 2.0 * a_max + self.reach + self.skin;
-        let (mut xmin, mut xmax, mut ymin, mut ymax) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-        for k in 0..n {
-            xmin = xmin.min(p.x[k]);
-            xmax = xmax.max(p.x[k]);
-            ymin = ymin.min(p.y[k]);
-            ymax = ymax.max(p.y[k]);
-        }
-        // Cell size at least the cutoff; grown if a scattered sample would need too many cells.
-        let mut cell = cutoff;
-        let cells_for = |cell: f64| {
-            let nx = ((xmax - xmin) / cell).floor() as usize + 1;
-            let ny = ((ymax - ymin) / cell).floor() as usize + 1;
-            (nx, ny)
-        };
-        let (mut nx, mut ny) = cells_for(cell);
-        while (nx as f64) * (ny as f64) > 4.0 * n as f64 + 16.0 {
-            cell *= 2.0;
-            (nx, ny) = cells_for(cell);
-        }
-        let ncell = nx * ny;
-        let cell_of: Vec<u32> = (0..n)
-            .map(|k| {
-                let cx = ((p.x[k] - xmin) / cell) as usize;
-                let cy = ((p.y[k] - ymin) / cell) as usize;
-                (cy.min(ny - 1) * nx + cx.min(nx - 1)) as u32
-            })
-            .collect();
-        let mut cell_start = vec![0u32; ncell + 1];
-        for &cc in &cell_of {
-            cell_start[cc as usize + 1] += 1;
-        }
-        for k in 0..ncell {
-            cell_start[k + 1] += cell_start[k];
-        }
-        let mut cell_items = vec![0u32; n];
-        let mut fill = cell_start.clone();
-        for (k, &cc) in cell_of.iter().enumerate() {
-            let cc = cc as usize;
-            cell_items[fill[cc] as usize] = k as u32;
-            fill[cc] += 1;
-        }
-        drop(fill);
+        let (grid, cell_of) = CellGrid::new(&p.x, &p.y, self.cutoff(p));
         let mut scratch: Vec<u32> = Vec::new();
 
         let mut old = 0usize;
-        for (i, &ci) in cell_of.iter().enumerate() {
-            let ci = ci as usize;
-            let (cx, cy) = ((ci % nx) as isize, (ci / nx) as isize);
+        for (i, &cell) in cell_of.iter().enumerate() {
             // every disc of the 3 x 3 cells is a candidate; the kept ones are
             // written without a branch (which would be mispredicted on about half
             // of them): each overwrites the slot until one is kept
-            let (y0, y1) = (cy.max(1) - 1, (cy + 1).min(ny as isize - 1));
-            let (x0, x1) = (cx.max(1) - 1, (cx + 1).min(nx as isize - 1));
-            let row = |yy: isize| {
-                let first = yy as usize * nx;
-                (first + x0 as usize, first + x1 as usize)
-            };
-            let total: usize = (y0..=y1)
-                .map(|yy| {
-                    let (a, b) = row(yy);
-                    (cell_start[b + 1] - cell_start[a]) as usize
-                })
-                .sum();
+            let mut runs: [&[u32]; 3] = [&[]; 3];
+            for (slot, run) in runs.iter_mut().zip(grid.rows_around(cell)) {
+                *slot = run;
+            }
+            let total: usize = runs.iter().map(|r| r.len()).sum();
             scratch.clear();
             scratch.resize(total + 1, 0);
             let mut kept = 0;
-            for yy in y0..=y1 {
-                // the cells of one row are adjacent in the cell list: one run
-                let (a, b) = row(yy);
-                for &jj in &cell_items[cell_start[a] as usize..cell_start[b + 1] as usize] {
+            for run in runs {
+                for &jj in run {
                     let j = jj as usize;
                     let ddx = p.x[i] - p.x[j];
                     let ddy = p.y[i] - p.y[j];
@@ -381,7 +376,7 @@ impl NeighborSearch {
                 new.xi.push(xi);
             }
         }
-        drop((cell_of, cell_start, cell_items, scratch));
+        drop((grid, cell_of, scratch));
         let m = new.i.len();
         dropped.extend(
             (old..c.len())
@@ -402,6 +397,133 @@ impl NeighborSearch {
         build_blocks(n, &mut new);
         *c = new;
         dropped
+    }
+}
+
+/// A cell grid over the positions `xs, ys`: square cells a hair wider than
+/// `cutoff` (wider still where a scattered sample would need more than `4 n + 16`
+/// of them), and the discs of each as one list in cell order. Any two of these
+/// positions closer than `cutoff` lie in the same cell or in two neighbouring
+/// ones (a hair wider, so that the rounding of `(x - x_min) / cell` cannot put
+/// two such positions two cells apart).
+#[derive(Debug, Clone)]
+struct CellGrid {
+    x_min: f64,
+    y_min: f64,
+    cell: f64,
+    nx: usize,
+    ny: usize,
+    /// The discs of cell `cy * nx + cx` are `items[start[k]..start[k + 1]]`.
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl CellGrid {
+    /// The grid, and the cell of each position.
+    fn new(xs: &[f64], ys: &[f64], cutoff: f64) -> (Self, Vec<u32>) {
+        let n = xs.len();
+        // the extent of the finite positions (a disc gone to infinity or NaN, which
+        // the health checks stop, goes to a cell at the edge instead)
+        let (mut x_min, mut x_max, mut y_min, mut y_max) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for k in 0..n {
+            if xs[k].is_finite() && ys[k].is_finite() {
+                x_min = x_min.min(xs[k]);
+                x_max = x_max.max(xs[k]);
+                y_min = y_min.min(ys[k]);
+                y_max = y_max.max(ys[k]);
+            }
+        }
+        let mut cell = cutoff * (1.0 + 1e-9);
+        let cells_for = |cell: f64| {
+            let nx = ((x_max - x_min) / cell).floor() as usize + 1;
+            let ny = ((y_max - y_min) / cell).floor() as usize + 1;
+            (nx, ny)
+        };
+        let (mut nx, mut ny) = cells_for(cell);
+        while (nx as f64) * (ny as f64) > 4.0 * n as f64 + 16.0 {
+            cell *= 2.0;
+            (nx, ny) = cells_for(cell);
+        }
+        let mut grid = CellGrid {
+            x_min,
+            y_min,
+            cell,
+            nx,
+            ny,
+            start: vec![0u32; nx * ny + 1],
+            items: vec![0u32; n],
+        };
+        // `cell_at` for the finite positions, which lie at or above the minimum (the
+        // conversion truncates, which is the floor there, and takes NaN to 0)
+        let cell_of: Vec<u32> = (0..n)
+            .map(|k| {
+                let cx = ((xs[k] - x_min) / cell) as usize;
+                let cy = ((ys[k] - y_min) / cell) as usize;
+                (cy.min(ny - 1) * nx + cx.min(nx - 1)) as u32
+            })
+            .collect();
+        for &cc in &cell_of {
+            grid.start[cc as usize + 1] += 1;
+        }
+        for k in 0..nx * ny {
+            grid.start[k + 1] += grid.start[k];
+        }
+        let mut fill = grid.start.clone();
+        for (k, &cc) in cell_of.iter().enumerate() {
+            let cc = cc as usize;
+            grid.items[fill[cc] as usize] = k as u32;
+            fill[cc] += 1;
+        }
+        (grid, cell_of)
+    }
+
+    /// The cell of a position, as whole numbers in floating point (outside the
+    /// grid for a position outside its extent; NaN for a NaN position).
+    fn cell_at(&self, x: f64, y: f64) -> (f64, f64) {
+        (
+            ((x - self.x_min) / self.cell).floor(),
+            ((y - self.y_min) / self.cell).floor(),
+        )
+    }
+
+    /// The discs of the 3 x 3 cells around the cell of position `(x, y)` that lie
+    /// in the grid (none for a position two cells or more outside it, or NaN).
+    fn rows_near(&self, x: f64, y: f64) -> impl Iterator<Item = &[u32]> {
+        let (cx, cy) = self.cell_at(x, y);
+        // the range of cells c - 1 ..= c + 1 within 0 ..= last (empty when it misses)
+        let span = |c: f64, len: usize| {
+            let (lo, hi) = (c - 1.0, (c + 1.0).min((len - 1) as f64));
+            // a NaN fails `lo <= hi` (`min` gives `hi` a number)
+            if hi >= 0.0 && lo <= hi {
+                (lo.max(0.0) as usize, hi as usize)
+            } else {
+                (1, 0)
+            }
+        };
+        let (xs, ys) = (span(cx, self.nx), span(cy, self.ny));
+        // no row when no column
+        self.rows(xs, if xs.0 <= xs.1 { ys } else { (1, 0) })
+    }
+
+    /// The discs of the 3 x 3 cells around cell `c` of the grid (fewer at its edge).
+    fn rows_around(&self, c: u32) -> impl Iterator<Item = &[u32]> {
+        let c = c as usize;
+        let (cx, cy) = (c % self.nx, c / self.nx);
+        let span = |c: usize, len: usize| (c.max(1) - 1, (c + 1).min(len - 1));
+        self.rows(span(cx, self.nx), span(cy, self.ny))
+    }
+
+    /// The discs of the cells `x0..=x1` by `y0..=y1`, as one run of `items` per
+    /// row of cells (a row's cells are adjacent in it).
+    fn rows(
+        &self,
+        (x0, x1): (usize, usize),
+        (y0, y1): (usize, usize),
+    ) -> impl Iterator<Item = &[u32]> {
+        (y0..=y1).map(move |yy| {
+            let (a, b) = (yy * self.nx + x0, yy * self.nx + x1);
+            &self.items[self.start[a] as usize..self.start[b + 1] as usize]
+        })
     }
 }
 
@@ -597,6 +719,66 @@ mod tests {
         // one block below PARALLEL_MIN: every pair belongs to it, none crosses
         assert_eq!(c.block_pairs, vec![0, c.len() as u32]);
         assert!(c.cross_fx.is_empty() && c.cross_start.is_empty());
+    }
+
+    /// Discs moved far (out of the cells the grid holds them in, and out of the
+    /// grid) and searched again alone: after every refresh the table holds every
+    /// pair within reach, including the pairs of two discs that were both moved
+    /// since the grid was made.
+    #[test]
+    fn discs_searched_again_find_every_pair_in_their_cells_and_among_the_moved() {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
+        let discs: Vec<Disc> = (0..600)
+            .map(|_| Disc {
+                x: rng.gen_range(0.0..400.0),
+                y: rng.gen_range(0.0..300.0),
+                r: rng.gen_range(2.0..5.0),
+            })
+            .collect();
+        let mut p = Particles::from_discs(&discs, 1.0, 1.0);
+        let mut ns = NeighborSearch::new(0.5, 0.2);
+        let mut c = Contacts::default();
+        ns.rebuild(&p, &mut c);
+        let holds_every_pair = |p: &Particles, c: &Contacts, what: &str| {
+            let table: std::collections::HashSet<(u32, u32)> =
+                c.i.iter().cloned().zip(c.j.iter().cloned()).collect();
+            for pair in brute_force(p, 0.7) {
+                assert!(table.contains(&pair), "{what}: {pair:?} missing");
+            }
+        };
+        // a first search makes the grid; then disc 10 far outside it, then disc
+        // 20 beside it: only the list of moved discs can find that pair
+        p.x[5] += 0.3;
+        ns.refresh(&p, &mut c);
+        (p.x[10], p.y[10]) = (2000.0, 2000.0);
+        ns.refresh(&p, &mut c);
+        (p.x[20], p.y[20]) = (2000.0 + p.radius[10] + p.radius[20] + 0.1, 2000.0);
+        ns.refresh(&p, &mut c);
+        assert_eq!(ns.rebuilds, 1, "both were searched alone");
+        holds_every_pair(&p, &c, "beside the far disc");
+        assert!(c.i.iter().zip(&c.j).any(|(&i, &j)| (i, j) == (10, 20)));
+        // disc 30 just left of the leftmost disc, in the column of cells before
+        // the grid's first
+        let edge = (0..p.len())
+            .filter(|&k| k != 10 && k != 20)
+            .min_by(|&a, &b| p.x[a].total_cmp(&p.x[b]))
+            .unwrap();
+        (p.x[30], p.y[30]) = (p.x[edge] - p.radius[edge] - p.radius[30] - 0.1, p.y[edge]);
+        ns.refresh(&p, &mut c);
+        assert_eq!(ns.rebuilds, 1);
+        holds_every_pair(&p, &c, "left of the grid");
+        // then rounds of up to 30 discs moved up to 100 m (several cells)
+        for round in 0..40 {
+            let moved = rng.gen_range(1..=30);
+            for _ in 0..moved {
+                let k = rng.gen_range(0..p.len());
+                p.x[k] += rng.gen_range(-100.0..100.0);
+                p.y[k] += rng.gen_range(-100.0..100.0);
+            }
+            ns.refresh(&p, &mut c);
+            holds_every_pair(&p, &c, &format!("round {round}"));
+        }
+        assert!(ns.partial_searches >= 10, "{}", ns.partial_searches);
     }
 
     #[test]

@@ -276,14 +276,14 @@ fn a_run_rebuilds_the_table_as_often_as_steps_that_each_check_it() {
 }
 
 /// A square grid of `side` x `side` discs 32 m apart (radii of Table 1), drifting
-/// slowly without gravity or damping, and the disc of row `row`, column `col`
-/// shot along its row at 0.3 skins a step (a Newton's cradle of a few hundred
+/// slowly without gravity or damping, and the discs of `shots` (row, column)
+/// shot along their rows at 0.3 skins a step (Newton's cradles of a few hundred
 /// m/s), stepped 800 times on `threads` threads with at most `max_fast` discs
 /// searched again alone. With `check`, before every step every pair within reach
 /// must be in the table; returns the engine and how many such pairs were seen.
 fn shot_grid(
     side: usize,
-    (row, col): (usize, usize),
+    shots: &[(usize, usize)],
     max_fast: usize,
     threads: usize,
     check: bool,
@@ -316,8 +316,10 @@ fn shot_grid(
         e.particles.vx[q] = 0.002 * skin / dt * angle.cos();
         e.particles.vy[q] = 0.002 * skin / dt * angle.sin();
     }
-    e.particles.vx[row * side + col] = 0.3 * skin / dt;
-    e.particles.vy[row * side + col] = 0.0;
+    for &(row, col) in shots {
+        e.particles.vx[row * side + col] = 0.3 * skin / dt;
+        e.particles.vy[row * side + col] = 0.0;
+    }
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -346,9 +348,9 @@ fn shot_grid(
 /// rebuilds the whole table every time.
 #[test]
 fn a_disc_shot_through_a_sample_is_searched_alone_and_changes_no_bit() {
-    let shot = (12, 0);
-    let (alone, touching) = shot_grid(24, shot, rockdem::neighbors::MAX_FAST, 1, true);
-    let (whole, _) = shot_grid(24, shot, 0, 1, false);
+    let shot = [(12, 0)];
+    let (alone, touching) = shot_grid(24, &shot, rockdem::neighbors::MAX_FAST, 1, true);
+    let (whole, _) = shot_grid(24, &shot, 0, 1, false);
     assert!(
         touching > 20,
         "the shot disc should strike others: {touching}"
@@ -375,19 +377,51 @@ fn a_disc_shot_through_a_sample_is_searched_alone_and_changes_no_bit() {
     assert_same_motion(&alone, &whole);
 }
 
+/// Twenty discs shot at once, the first of rows 2 to 21: more fast discs than a
+/// search of each against every disc would be worth (the eight of the ninth
+/// session), searched again in the cells around them instead of the whole table
+/// being rebuilt. No pair within reach is ever missing from the table, and the
+/// run is bit for bit the run that rebuilds the whole table every time.
+#[test]
+fn twenty_discs_shot_at_once_are_searched_in_their_cells_and_change_no_bit() {
+    let shots: Vec<(usize, usize)> = (2..22).map(|row| (row, 0)).collect();
+    let (cells, touching) = shot_grid(24, &shots, rockdem::neighbors::MAX_FAST, 1, true);
+    let (eight, _) = shot_grid(24, &shots, 8, 1, false);
+    let (whole, _) = shot_grid(24, &shots, 0, 1, false);
+
+    assert!(
+        touching > 1000,
+        "the shot discs should strike others: {touching}"
+    );
+    assert!(
+        cells.search.partial_searches > 50,
+        "{}",
+        cells.search.partial_searches
+    );
+    // with at most eight searched alone, twenty fast discs rebuild the table
+    assert!(
+        cells.search.rebuilds * 2 < eight.search.rebuilds,
+        "{} rebuilds against {} with eight",
+        cells.search.rebuilds,
+        eight.search.rebuilds
+    );
+    assert_same_motion(&cells, &whole);
+    assert_same_motion(&eight, &whole);
+}
+
 /// The same across blocks: a grid of 9216 discs (three blocks), the shot along
 /// the row where the second block begins, so that the pairs the partial searches
 /// add cross between blocks; on two threads against whole-table rebuilds on one.
 #[test]
 fn the_discs_searched_alone_keep_the_blocks_and_their_cross_pairs_exact() {
-    let shot = (42, 50);
+    let shot = [(42, 50)];
     assert_eq!(
         42 * 96 + 64,
         rockdem::neighbors::MIN_BLOCK,
         "the row crosses a block edge"
     );
-    let (alone, _) = shot_grid(96, shot, rockdem::neighbors::MAX_FAST, 2, false);
-    let (whole, _) = shot_grid(96, shot, 0, 1, false);
+    let (alone, _) = shot_grid(96, &shot, rockdem::neighbors::MAX_FAST, 2, false);
+    let (whole, _) = shot_grid(96, &shot, 0, 1, false);
     assert!(alone.contacts.block_pairs.len() > 3, "several blocks");
     assert!(
         !alone.contacts.cross_fx.is_empty(),
