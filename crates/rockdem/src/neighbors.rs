@@ -677,9 +677,9 @@ mod tests {
         assert!(c.fx.capacity() <= m + slack && c.fy.capacity() <= m + slack);
     }
 
-    #[test]
-    fn grid_finds_exactly_the_brute_force_pairs_and_keeps_state() {
-        let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+    /// 600 discs of radii 2 to 5 m scattered at random over 400 x 300 m.
+    fn scattered_discs(seed: u64) -> Particles {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);
         let discs: Vec<Disc> = (0..600)
             .map(|_| Disc {
                 x: rng.gen_range(0.0..400.0),
@@ -687,7 +687,12 @@ mod tests {
                 r: rng.gen_range(2.0..5.0),
             })
             .collect();
-        let mut p = Particles::from_discs(&discs, 1.0, 1.0);
+        Particles::from_discs(&discs, 1.0, 1.0)
+    }
+
+    #[test]
+    fn grid_finds_exactly_the_brute_force_pairs_and_keeps_state() {
+        let mut p = scattered_discs(7);
         let mut ns = NeighborSearch::new(0.5, 0.2);
         let mut c = Contacts::default();
         assert!(ns.rebuild(&p, &mut c).is_empty());
@@ -727,15 +732,8 @@ mod tests {
     /// since the grid was made.
     #[test]
     fn discs_searched_again_find_every_pair_in_their_cells_and_among_the_moved() {
+        let mut p = scattered_discs(3);
         let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
-        let discs: Vec<Disc> = (0..600)
-            .map(|_| Disc {
-                x: rng.gen_range(0.0..400.0),
-                y: rng.gen_range(0.0..300.0),
-                r: rng.gen_range(2.0..5.0),
-            })
-            .collect();
-        let mut p = Particles::from_discs(&discs, 1.0, 1.0);
         let mut ns = NeighborSearch::new(0.5, 0.2);
         let mut c = Contacts::default();
         ns.rebuild(&p, &mut c);

@@ -378,7 +378,7 @@ fn a_disc_shot_through_a_sample_is_searched_alone_and_changes_no_bit() {
 }
 
 /// Twenty discs shot at once, the first of rows 2 to 21: more fast discs than a
-/// search of each against every disc would be worth (the eight of the ninth
+/// search of each against every disc would be worth (the eight of the tenth
 /// session), searched again in the cells around them instead of the whole table
 /// being rebuilt. No pair within reach is ever missing from the table, and the
 /// run is bit for bit the run that rebuilds the whole table every time.
@@ -388,7 +388,6 @@ fn twenty_discs_shot_at_once_are_searched_in_their_cells_and_change_no_bit() {
     let (cells, touching) = shot_grid(24, &shots, rockdem::neighbors::MAX_FAST, 1, true);
     let (eight, _) = shot_grid(24, &shots, 8, 1, false);
     let (whole, _) = shot_grid(24, &shots, 0, 1, false);
-
     assert!(
         touching > 1000,
         "the shot discs should strike others: {touching}"
