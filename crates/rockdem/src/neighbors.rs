@@ -299,7 +299,8 @@ impl NeighborSearch {
         let n = p.len();
         self.rebuilds += 1;
         self.added = 0;
-        // the old grid goes before the new one is made
+        // the partial searches' grid and list of moved discs are of the old
+        // references: the next partial search makes them anew
         self.grid = None;
         self.moved.clear();
         self.x_ref.clear();
