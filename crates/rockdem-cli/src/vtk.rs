@@ -41,9 +41,8 @@ pub struct ParticleFrame<'a> {
     /// Displacement since the first record, m.
     pub ux: &'a [f64],
     pub uy: &'a [f64],
-    /// Unbalanced forces, N.
-    pub fx: &'a [f64],
-    pub fy: &'a [f64],
+    /// Unbalanced forces (x, y), N.
+    pub force: &'a [[f64; 2]],
     /// Per-particle stress, Pa, compression positive.
     pub sxx: &'a [f64],
     pub syy: &'a [f64],
@@ -243,7 +242,12 @@ pub fn particles_vtu(f: &ParticleFrame) -> String {
     };
     d.floats(Some("velocity"), n, 3, |t, c| vec3(f.vx, f.vy, t, c));
     d.floats(Some("displacement"), n, 3, |t, c| vec3(f.ux, f.uy, t, c));
-    d.floats(Some("force"), n, 3, |t, c| vec3(f.fx, f.fy, t, c));
+    d.floats(
+        Some("force"),
+        n,
+        3,
+        |t, c| if c < 2 { f.force[t][c] } else { 0.0 },
+    );
     // full 3x3 tensor, row-major: xx xy xz / yx yy yz / zx zy zz
     d.floats(Some("stress"), n, 9, |t, c| match c {
         0 => f.sxx[t],

@@ -39,9 +39,12 @@ pub const CHUNK: usize = 2048;
 
 /// Two mutable float slices of one chunk.
 type Two<'a> = (&'a mut [f64], &'a mut [f64]);
-/// The mutable slices of one chunk of particles: (x, y), (vx, vy), (fx, fy),
+/// The mutable slices of one chunk of particles: (x, y), (vx, vy), forces,
 /// (omega, torque), wall springs.
-type ParticleSlices<'a> = ((((Two<'a>, Two<'a>), Two<'a>), Two<'a>), &'a mut [f64]);
+type ParticleSlices<'a> = (
+    (((Two<'a>, Two<'a>), &'a mut [[f64; 2]]), Two<'a>),
+    &'a mut [f64],
+);
 
 /// [`particle_chunk`] for one setting of its type parameters.
 type ParticleChunkFn = for<'a, 'b> fn(
@@ -51,8 +54,7 @@ type ParticleChunkFn = for<'a, 'b> fn(
     &mut [f64],
     &mut [f64],
     &mut [f64],
-    &mut [f64],
-    &mut [f64],
+    &mut [[f64; 2]],
     &mut [f64],
     &mut [f64],
     &mut [f64],
@@ -643,7 +645,7 @@ impl Engine {
             };
             let blocks = split_blocks(
                 len,
-                (&mut p.fx, &mut p.fy, &mut p.torque),
+                (&mut p.force, &mut p.torque),
                 c,
                 Owned {
                     sums: &mut self.particle_sums,
@@ -711,19 +713,19 @@ impl Engine {
             lanes: self.vector_lanes,
         };
         let deferred = &self.deferred;
-        let work = |(k, ((((((x, y), (vx, vy)), (fx, fy)), (om, tq)), wxi), sums)): (
+        let work = |(k, ((((((x, y), (vx, vy)), f), (om, tq)), wxi), sums)): (
             usize,
             (ParticleSlices, &mut ParticleSums),
         )| {
             if deferred[k] {
-                *sums = chunk(&shared, k * CHUNK, x, y, vx, vy, fx, fy, om, tq, wxi);
+                *sums = chunk(&shared, k * CHUNK, x, y, vx, vy, f, om, tq, wxi);
             }
         };
         if n >= PARALLEL_MIN && rayon::current_num_threads() > 1 {
             pp.x.par_chunks_mut(CHUNK)
                 .zip(pp.y.par_chunks_mut(CHUNK))
                 .zip(pp.vx.par_chunks_mut(CHUNK).zip(pp.vy.par_chunks_mut(CHUNK)))
-                .zip(pp.fx.par_chunks_mut(CHUNK).zip(pp.fy.par_chunks_mut(CHUNK)))
+                .zip(pp.force.par_chunks_mut(CHUNK))
                 .zip(
                     pp.omega
                         .par_chunks_mut(CHUNK)
@@ -737,7 +739,7 @@ impl Engine {
             pp.x.chunks_mut(CHUNK)
                 .zip(pp.y.chunks_mut(CHUNK))
                 .zip(pp.vx.chunks_mut(CHUNK).zip(pp.vy.chunks_mut(CHUNK)))
-                .zip(pp.fx.chunks_mut(CHUNK).zip(pp.fy.chunks_mut(CHUNK)))
+                .zip(pp.force.chunks_mut(CHUNK))
                 .zip(pp.omega.chunks_mut(CHUNK).zip(pp.torque.chunks_mut(CHUNK)))
                 .zip(springs)
                 .zip(self.particle_sums.iter_mut())
@@ -888,7 +890,7 @@ fn take<'a, T>(s: &mut &'a mut [T], len: usize) -> &'a mut [T] {
 /// `len` discs, the pair table and the cross slots in the runs each block owns.
 fn split_blocks<'a>(
     len: usize,
-    (mut dfx, mut dfy, mut dtq): (&'a mut [f64], &'a mut [f64], &'a mut [f64]),
+    (mut df, mut dtq): (&'a mut [[f64; 2]], &'a mut [f64]),
     c: &'a mut Contacts,
     owned: Owned<'a>,
 ) -> Vec<Block<'a>> {
@@ -908,7 +910,7 @@ fn split_blocks<'a>(
         &mut c.cross_fy[..],
         &mut c.cross_torque[..],
     );
-    let n = dfx.len();
+    let n = df.len();
     let blocks = c.block_pairs.len().saturating_sub(1);
     (0..blocks)
         .map(|b| {
@@ -928,8 +930,7 @@ fn split_blocks<'a>(
                 fy: take(&mut fy, p1 - p0),
                 out: Accumulator {
                     first_disc: b * len,
-                    fx: take(&mut dfx, discs),
-                    fy: take(&mut dfy, discs),
+                    force: take(&mut df, discs),
                     torque: take(&mut dtq, discs),
                     cross: CrossSlots {
                         fx: take(&mut cfx, cross),
@@ -966,9 +967,8 @@ fn contact_block<const MEASURE: bool>(
 ) -> ContactSums {
     let mut out = b.out;
     let mut own = b.own;
-    let block_end = out.first_disc + out.fx.len();
-    out.fx.fill(0.0);
-    out.fy.fill(0.0);
+    let block_end = out.first_disc + out.force.len();
+    out.force.fill([0.0; 2]);
     // without rotation no torque is formed or read: it stays 0
     if cfg.rotation {
         out.torque.fill(0.0);
@@ -1028,9 +1028,8 @@ fn contact_block<const MEASURE: bool>(
 /// or a cross slot for a j outside the block.
 struct Accumulator<'a> {
     first_disc: usize,
-    /// Pair force and torque sums of the block's discs.
-    fx: &'a mut [f64],
-    fy: &'a mut [f64],
+    /// Pair force (x, y) and torque sums of the block's discs.
+    force: &'a mut [[f64; 2]],
     torque: &'a mut [f64],
     cross: CrossSlots<'a>,
     /// The block's breaks of the step, in pair order, and the step and time
@@ -1088,8 +1087,7 @@ impl Mover<'_> {
                     y,
                     vx,
                     vy,
-                    &mut out.fx[lo..hi],
-                    &mut out.fy[lo..hi],
+                    &mut out.force[lo..hi],
                     omega,
                     &mut out.torque[lo..hi],
                     springs,
@@ -1200,8 +1198,8 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
     let (prad, pmass, pomega) = (&p.radius[..np], &p.mass[..np], &p.omega[..np]);
     // the block's disc sums, also cut to one length
     let first = out.first_disc;
-    let nb = out.fx.len();
-    let (sfx, sfy, stq) = (&mut out.fx[..nb], &mut out.fy[..nb], &mut out.torque[..nb]);
+    let nb = out.force.len();
+    let (sf, stq) = (&mut out.force[..nb], &mut out.torque[..nb]);
     // a local, not a field of `s`: kept in a register through the loop
     let mut touched = false;
     let mut t0 = 0;
@@ -1277,8 +1275,8 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
         // the sums of every pair's force into its discs.
         for (t, k) in (t0..t1).enumerate() {
             let (i, j) = (ci[k] as usize, cj[k] as usize);
-            let (f_x, f_y, f_t) = if g.ready[t] {
-                (g.fx[t], g.fy[t], g.ft[t])
+            let (f, f_t) = if g.ready[t] {
+                (g.force[t], g.ft[t])
             } else {
                 if g.open[t] {
                     // open, unbonded: no force, spring reset
@@ -1342,25 +1340,23 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
                 if delta > 0.0 && delta > s.max_overlap_ratio * BELOW_ONE * a_min {
                     s.max_overlap_ratio = s.max_overlap_ratio.max(delta / a_min);
                 }
-                (f_x, f_y, f.f_t)
+                ([f_x, f_y], f.f_t)
             };
             // i is in the block; j is in it too unless the pair crosses into a later one
             let (il, jl) = (i - first, j - first);
-            sfx[il] += f_x;
-            sfy[il] += f_y;
+            sf[il] = add2(sf[il], f);
             // torques only with rotation: without it no disc turns and no torque is read
             if ROTATION {
                 stq[il] += -g.li[t] * f_t;
             }
             if jl < nb {
-                sfx[jl] -= f_x;
-                sfy[jl] -= f_y;
+                sf[jl] = sub2(sf[jl], f);
                 if ROTATION {
                     stq[jl] += -g.lj[t] * f_t;
                 }
             } else {
                 let torque = if ROTATION { -g.lj[t] * f_t } else { 0.0 };
-                out.cross.push(f_x, f_y, torque);
+                out.cross.push(f[0], f[1], torque);
             }
         }
         t0 = t1;
@@ -1426,8 +1422,7 @@ fn vector_geometry(
             lj: &mut g.lj,
             a_min: &mut g.a_min,
             ready: &mut g.ready,
-            fx: &mut g.fx,
-            fy: &mut g.fy,
+            force: &mut g.force,
             ft: &mut g.ft,
         };
         let done = if lanes >= 8 && x86::available8() {
@@ -1466,6 +1461,19 @@ fn vector_geometry(
     (0, false, 0.0)
 }
 
+/// `s + f`, component by component: two lanes of one SSE2 addition on x86-64,
+/// the same bits as two scalar ones.
+#[inline(always)]
+fn add2(s: [f64; 2], f: [f64; 2]) -> [f64; 2] {
+    [s[0] + f[0], s[1] + f[1]]
+}
+
+/// `s - f`, component by component (see [`add2`]).
+#[inline(always)]
+fn sub2(s: [f64; 2], f: [f64; 2]) -> [f64; 2] {
+    [s[0] - f[0], s[1] - f[1]]
+}
+
 /// Pairs per tile of the contact pass.
 const TILE: usize = 128;
 
@@ -1489,8 +1497,7 @@ struct Geometry {
     /// The pairs whose law the geometry kernel did, and their forces on i (N):
     /// global frame and tangential part.
     ready: [bool; TILE],
-    fx: [f64; TILE],
-    fy: [f64; TILE],
+    force: [[f64; 2]; TILE],
     ft: [f64; TILE],
 }
 
@@ -1508,8 +1515,7 @@ impl Default for Geometry {
             lj: z,
             a_min: z,
             ready: [false; TILE],
-            fx: z,
-            fy: z,
+            force: [[0.0; 2]; TILE],
             ft: z,
         }
     }
@@ -1582,8 +1588,7 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
     y: &mut [f64],
     vx: &mut [f64],
     vy: &mut [f64],
-    fx: &mut [f64],
-    fy: &mut [f64],
+    force: &mut [[f64; 2]],
     omega: &mut [f64],
     torque: &mut [f64],
     wall_xi: &mut [f64],
@@ -1595,12 +1600,7 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
     // Every array cut to this chunk's length up front: the indexing below is then
     // provably in bounds and the loop carries no bounds checks.
     let (y, vx, vy) = (&mut y[..n], &mut vx[..n], &mut vy[..n]);
-    let (fx, fy, omega, torque) = (
-        &mut fx[..n],
-        &mut fy[..n],
-        &mut omega[..n],
-        &mut torque[..n],
-    );
+    let (force, omega, torque) = (&mut force[..n], &mut omega[..n], &mut torque[..n]);
     // without wall friction there are no springs: each contact uses a zero one
     let has_springs = !wall_xi.is_empty();
     let wall_xi = &mut wall_xi[..if has_springs { n * WALLS } else { 0 }];
@@ -1670,8 +1670,7 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
                     y: &mut y[..],
                     vx: &mut vx[..],
                     vy: &mut vy[..],
-                    fx: &fx[..],
-                    fy: &mut fy[..],
+                    force: &mut force[..],
                     radius,
                     mass,
                     inv_mass,
@@ -1706,7 +1705,7 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
         for k in from..to {
             // the contact pass left the sums of this disc's pairs in its block here;
             // without rotation no torque is formed (the array stays 0, unread)
-            let (mut f_x, mut f_y) = (fx[k], fy[k]);
+            let [mut f_x, mut f_y] = force[k];
             let mut tq = if ROTATION { torque[k] } else { 0.0 };
             if cross {
                 let slots = &cross_of[cross_start[k] as usize..cross_start[k + 1] as usize];
@@ -1758,8 +1757,7 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
             }
             let m = mass[k];
             f_y -= m * cfg.g;
-            fx[k] = f_x;
-            fy[k] = f_y;
+            force[k] = [f_x, f_y];
             if ROTATION {
                 torque[k] = tq;
             }

@@ -43,10 +43,10 @@ pub(crate) struct Out<'a> {
     pub li: &'a mut [f64],
     pub lj: &'a mut [f64],
     pub a_min: &'a mut [f64],
-    /// Pairs whose law [`geometry8`] did: their force is in `fx`, `fy`, `ft`.
+    /// Pairs whose law [`geometry8`] did: their force (x, y) is in `force`, its
+    /// tangential part in `ft`.
     pub ready: &'a mut [bool],
-    pub fx: &'a mut [f64],
-    pub fy: &'a mut [f64],
+    pub force: &'a mut [[f64; 2]],
     pub ft: &'a mut [f64],
 }
 
@@ -90,12 +90,11 @@ fn whole_groups(
     );
     let m = ci.len().min(cj.len()).min(bonded.len()).min(out.open.len()) / lanes * lanes;
     for a in [
-        &out.nx, &out.ny, &out.delta, &out.vt, &out.vn, &out.li, &out.lj, &out.a_min, &out.fx,
-        &out.fy, &out.ft,
+        &out.nx, &out.ny, &out.delta, &out.vt, &out.vn, &out.li, &out.lj, &out.a_min, &out.ft,
     ] {
         assert!(a.len() >= m);
     }
-    assert!(out.ready.len() >= m);
+    assert!(out.ready.len() >= m && out.force.len() >= m);
     m
 }
 
@@ -326,6 +325,9 @@ pub(crate) unsafe fn geometry8(
         _mm512_set1_pd(-c.kt),
     );
     let magnitude = _mm512_set1_epi64(i64::MAX);
+    // lane q of the first register, lane 8 + q of the second, alternating
+    let pairs_lo = _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11);
+    let pairs_hi = _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15);
     let fzero = _mm512_setzero_pd();
     let mut max_ratio = fzero;
     let (px, py) = (p.x.as_ptr().cast::<f64>(), p.y.as_ptr().cast::<f64>());
@@ -438,8 +440,14 @@ pub(crate) unsafe fn geometry8(
             ready = intact | open;
             // open pairs: +0 force and spring (adding +0 changes no sum)
             _mm512_mask_storeu_pd(spring.add(t), ready, _mm512_maskz_mov_pd(intact, slipped));
-            _mm512_storeu_pd(out.fx.as_mut_ptr().add(t), _mm512_maskz_mov_pd(intact, f_x));
-            _mm512_storeu_pd(out.fy.as_mut_ptr().add(t), _mm512_maskz_mov_pd(intact, f_y));
+            // the forces as (x, y) pairs: pairs 0..4 in one register, 4..8 in the other
+            let (f_x, f_y) = (
+                _mm512_maskz_mov_pd(intact, f_x),
+                _mm512_maskz_mov_pd(intact, f_y),
+            );
+            let force = out.force.as_mut_ptr().add(t).cast::<f64>();
+            _mm512_storeu_pd(force, _mm512_permutex2var_pd(f_x, pairs_lo, f_y));
+            _mm512_storeu_pd(force.add(8), _mm512_permutex2var_pd(f_x, pairs_hi, f_y));
             if rotation {
                 _mm512_storeu_pd(out.ft.as_mut_ptr().add(t), _mm512_maskz_mov_pd(intact, f_t));
             }

@@ -26,8 +26,8 @@ pub(crate) struct Chunk<'a> {
     pub y: &'a mut [f64],
     pub vx: &'a mut [f64],
     pub vy: &'a mut [f64],
-    pub fx: &'a [f64],
-    pub fy: &'a mut [f64],
+    /// The force sums (x, y) the contact pass left; the pass adds gravity.
+    pub force: &'a mut [[f64; 2]],
     pub radius: &'a [f64],
     pub mass: &'a [f64],
     pub inv_mass: &'a [f64],
@@ -77,8 +77,7 @@ pub(crate) unsafe fn local_damped(
         c.y.len() == n
             && c.vx.len() == n
             && c.vy.len() == n
-            && c.fx.len() == n
-            && c.fy.len() == n
+            && c.force.len() == n
             && c.radius.len() == n
             && c.mass.len() == n
             && c.inv_mass.len() == n
@@ -95,6 +94,15 @@ pub(crate) unsafe fn local_damped(
     let one = _mm512_set1_pd(1.0);
     let minus_one = _mm512_set1_pd(-1.0);
     let abs_mask = _mm512_set1_epi64(i64::MAX);
+    // the x and the y of eight (x, y) pairs held in two registers, and back
+    let (even, odd) = (
+        _mm512_setr_epi64(0, 2, 4, 6, 8, 10, 12, 14),
+        _mm512_setr_epi64(1, 3, 5, 7, 9, 11, 13, 15),
+    );
+    let (pairs_lo, pairs_hi) = (
+        _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11),
+        _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15),
+    );
     // the two largest squared displacements, lane by lane
     let mut max_v = zero;
     let mut second_v = zero;
@@ -125,9 +133,12 @@ pub(crate) unsafe fn local_damped(
             break;
         }
         let m = _mm512_loadu_pd(c.mass.as_ptr().add(at));
-        let f_x = _mm512_loadu_pd(c.fx.as_ptr().add(at));
-        let f_y = _mm512_sub_pd(_mm512_loadu_pd(c.fy.as_ptr().add(at)), _mm512_mul_pd(m, g));
-        _mm512_storeu_pd(c.fy.as_mut_ptr().add(at), f_y);
+        let force = c.force.as_mut_ptr().add(at).cast::<f64>();
+        let (lo, hi) = (_mm512_loadu_pd(force), _mm512_loadu_pd(force.add(8)));
+        let f_x = _mm512_permutex2var_pd(lo, even, hi);
+        let f_y = _mm512_sub_pd(_mm512_permutex2var_pd(lo, odd, hi), _mm512_mul_pd(m, g));
+        _mm512_storeu_pd(force, _mm512_permutex2var_pd(f_x, pairs_lo, f_y));
+        _mm512_storeu_pd(force.add(8), _mm512_permutex2var_pd(f_x, pairs_hi, f_y));
         let mut vx = _mm512_loadu_pd(c.vx.as_ptr().add(at));
         let mut vy = _mm512_loadu_pd(c.vy.as_ptr().add(at));
         // -gamma |F| sign(v), sign(v) in {1, -1, 0} (0 for a NaN, as `sign`)

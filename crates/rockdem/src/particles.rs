@@ -17,8 +17,10 @@ pub struct Particles {
     pub y: Vec<f64>,
     pub vx: Vec<f64>,
     pub vy: Vec<f64>,
-    pub fx: Vec<f64>,
-    pub fy: Vec<f64>,
+    /// Unbalanced force (x, y), N: the two components side by side, so that the
+    /// contact pass adds a pair's force into a disc with one load and one store
+    /// of both.
+    pub force: Vec<[f64; 2]>,
     /// Spin, rad/s (stays 0 without rotation).
     pub omega: Vec<f64>,
     /// Unbalanced torque of the last step, N m (0 without rotation, where it is
@@ -43,8 +45,7 @@ impl Particles {
             y: discs.iter().map(|d| d.y).collect(),
             vx: vec![0.0; n],
             vy: vec![0.0; n],
-            fx: vec![0.0; n],
-            fy: vec![0.0; n],
+            force: vec![[0.0; 2]; n],
             omega: vec![0.0; n],
             torque: vec![0.0; n],
             radius: discs.iter().map(|d| d.r).collect(),

@@ -121,8 +121,8 @@ fn final_state(e: &crate::engine::Engine) -> Vec<ParticleState> {
             radius_m: p.radius[i],
             vx_m_s: p.vx[i],
             vy_m_s: p.vy[i],
-            fx_n: p.fx[i],
-            fy_n: p.fy[i],
+            fx_n: p.force[i][0],
+            fy_n: p.force[i][1],
             omega_rad_s: p.omega[i],
             bonds: bonds[i],
         })

@@ -87,8 +87,7 @@ fn assert_same_motion(a: &Engine, b: &Engine) {
     assert_eq!(bits(&pa.vx), bits(&pb.vx));
     assert_eq!(bits(&pa.vy), bits(&pb.vy));
     assert_eq!(bits(&pa.omega), bits(&pb.omega));
-    assert_eq!(bits(&pa.fx), bits(&pb.fx));
-    assert_eq!(bits(&pa.fy), bits(&pb.fy));
+    assert_eq!(bits(&pa.force.concat()), bits(&pb.force.concat()));
     assert_eq!(a.stats, b.stats);
 }
 
@@ -483,10 +482,11 @@ fn every_disc_feels_the_sum_of_its_pair_forces_across_blocks() {
     assert!(scale > 0.0, "the pairs carry force");
     for q in 0..n {
         assert!(
-            (pp.fx[q] - fx[q]).abs() <= 1e-12 * scale && (pp.fy[q] - fy[q]).abs() <= 1e-12 * scale,
+            (pp.force[q][0] - fx[q]).abs() <= 1e-12 * scale
+                && (pp.force[q][1] - fy[q]).abs() <= 1e-12 * scale,
             "disc {q}: engine ({}, {}) against the pair sum ({}, {})",
-            pp.fx[q],
-            pp.fy[q],
+            pp.force[q][0],
+            pp.force[q][1],
             fx[q],
             fy[q]
         );

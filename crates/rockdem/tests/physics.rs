@@ -79,14 +79,15 @@ fn normal_law_rows_and_third_law_for_both_orders() {
                 let (a, b) = (ia(swap), 1 - ia(swap));
                 let p = &e.particles;
                 let (ux, uy) = (angle.cos(), angle.sin());
-                let fb = p.fx[b] * ux + p.fy[b] * uy;
+                let fb = p.force[b][0] * ux + p.force[b][1] * uy;
                 let tol = 1e-9 * K;
                 assert!(
                     (fb - expect).abs() < tol,
                     "swap {swap} angle {angle} d {d}: {fb} vs {expect}"
                 );
                 assert!(
-                    (p.fx[a] + p.fx[b]).abs() < tol && (p.fy[a] + p.fy[b]).abs() < tol,
+                    (p.force[a][0] + p.force[b][0]).abs() < tol
+                        && (p.force[a][1] + p.force[b][1]).abs() < tol,
                     "third law"
                 );
             }
@@ -121,7 +122,7 @@ fn tensile_break_just_past_dcrit_for_both_orders() {
         e.rebuild_neighbors();
         e.step();
         assert_eq!(e.contacts.bonds(), 0);
-        let fb = e.particles.fx[b] * 0.3f64.cos() + e.particles.fy[b] * 0.3f64.sin();
+        let fb = e.particles.force[b][0] * 0.3f64.cos() + e.particles.force[b][1] * 0.3f64.sin();
         assert!((fb - K * 0.01).abs() < 1e-3 * K * 0.01);
     }
 }
@@ -169,8 +170,8 @@ fn shear_break_when_xi_reaches_dcrit_and_coulomb_after() {
         let (nx, ny) = (dx / d, dy / d);
         e.step();
         let p = &e.particles;
-        let f_n = p.fx[b] * nx + p.fy[b] * ny;
-        let f_t = -p.fx[b] * ny + p.fy[b] * nx;
+        let f_n = p.force[b][0] * nx + p.force[b][1] * ny;
+        let f_t = -p.force[b][0] * ny + p.force[b][1] * nx;
         assert!((f_n - K * (2.0 - d)).abs() < 1e-9 * K * (2.0 - d));
         assert!(
             (f_t.abs() - 0.2 * f_n).abs() < 1e-9 * f_n,
