@@ -1474,6 +1474,9 @@ fn sub2(s: [f64; 2], f: [f64; 2]) -> [f64; 2] {
     [s[0] - f[0], s[1] - f[1]]
 }
 
+/// Running sums of a chunk's kinetic energy (see [`particle_chunk`]).
+const KINETIC_LANES: usize = 8;
+
 /// Pairs per tile of the contact pass.
 const TILE: usize = 128;
 
@@ -1629,7 +1632,12 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
     let active = &active[..n_active];
     let mut s = ParticleSums::default();
     // the per-particle sums live in registers, not in `s`, through the loop
-    let (mut unbalanced_sum, mut kinetic) = (0.0f64, 0.0f64);
+    // The kinetic energy in eight running sums, disc k's term into sum k % 8,
+    // added together at the chunk's end: the vector pass keeps them as the
+    // lanes of one register. One running sum made a chain of additions, 3
+    // cycles a disc, that held up the whole vector pass.
+    let mut unbalanced_sum = 0.0f64;
+    let mut kinetic = [0.0f64; KINETIC_LANES];
     let (mut max_disp_sq, mut second_disp_sq) = (0.0f64, 0.0f64);
     let mut max_speed_sq = 0.0f64;
     let displacements = sh.displacements;
@@ -1789,7 +1797,7 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
                 0.0
             };
             let speed_sq = vx[k] * vx[k] + vy[k] * vy[k];
-            kinetic += 0.5 * m * speed_sq + rot;
+            kinetic[k % KINETIC_LANES] += 0.5 * m * speed_sq + rot;
             // a select, as below (a NaN is skipped)
             max_speed_sq = if speed_sq > max_speed_sq {
                 speed_sq
@@ -1823,9 +1831,59 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
         }
     }
     s.unbalanced_sum = unbalanced_sum;
-    s.kinetic = kinetic;
+    let k = &kinetic;
+    s.kinetic = ((k[0] + k[1]) + (k[2] + k[3])) + ((k[4] + k[5]) + (k[6] + k[7]));
     s.max_disp_sq = max_disp_sq;
     s.second_disp_sq = second_disp_sq;
     s.max_speed_sq = max_speed_sq;
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::{Params, SampleKind};
+
+    /// The kinetic energy of a step that measures nothing comes from the vector
+    /// particle pass, where the CPU has it, and only the runaway watch reads it
+    /// (every run ends on a measured step, which the scalar pass moves): it must
+    /// be the scalar pass's to the bit, as every other sum.
+    #[test]
+    fn the_vector_particle_pass_sums_the_kinetic_energy_as_the_scalar_one() {
+        let energies = |lanes: usize| {
+            let mut p = Params::default();
+            p.sample.kind = SampleKind::Triangular;
+            p.sample.columns = 40;
+            p.sample.rows = 40;
+            let discs = crate::sample::triangular(&p);
+            let mut e = Engine::new(
+                Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
+                crate::sample::test_config(&p),
+            );
+            e.vector_lanes = e.vector_lanes.min(lanes);
+            #[cfg(target_arch = "x86_64")]
+            assert_eq!(
+                e.vector_lanes == 8,
+                lanes == 8 && crate::motion_x86::available(),
+                "{lanes} lanes"
+            );
+            e.bond_all();
+            // a field of velocities, so that every disc's term differs
+            for q in 0..e.particles.len() {
+                let (x, y) = (e.particles.x[q], e.particles.y[q]);
+                e.particles.vx[q] = 1e-2 * (y * 0.013).sin();
+                e.particles.vy[q] = 1e-2 * (x * 0.021).cos();
+            }
+            (0..50)
+                .map(|k| {
+                    e.advance(false, k == 0);
+                    e.stats.kinetic_energy
+                })
+                .collect::<Vec<f64>>()
+        };
+        let (scalar, vector) = (energies(1), energies(8));
+        assert!(scalar.iter().all(|&k| k > 0.0));
+        let bits = |v: &[f64]| v.iter().map(|k| k.to_bits()).collect::<Vec<u64>>();
+        assert_eq!(bits(&scalar), bits(&vector));
+    }
 }

@@ -5,8 +5,9 @@
 //!
 //! Each lane does exactly the scalar pass's operations in the scalar pass's order
 //! (see `particle_chunk` in `engine.rs`), with no fused multiply-add, and the
-//! kinetic energy is summed disc after disc as there, so the results are the same
-//! bits: only the instructions differ. A group in which any disc touches a wall
+//! kinetic energy goes into the same eight running sums as there (disc k's term
+//! into sum k % 8, lane by lane), so the results are the same bits: only the
+//! instructions differ. A group in which any disc touches a wall
 //! (or has a non-finite distance to one) or has cross slots is left to the
 //! scalar pass.
 
@@ -51,7 +52,9 @@ pub(crate) struct Constants {
 
 /// The sums the pass carries from disc to disc.
 pub(crate) struct Sums {
-    pub kinetic: f64,
+    /// The kinetic energy in eight running sums, disc k's term (k from the
+    /// chunk's start) in sum k % 8: lane q of a group's register is sum q.
+    pub kinetic: [f64; LANES],
     pub max_disp_sq: f64,
     pub second_disp_sq: f64,
     pub max_speed_sq: f64,
@@ -85,6 +88,11 @@ pub(crate) unsafe fn local_damped(
             && c.y_ref.len() == n
             && (c.cross_start.is_empty() || c.cross_start.len() == n + 1)
     );
+    // lane q holds the discs k % 8 == q of the kinetic energy's running sums
+    assert!(
+        from.is_multiple_of(LANES),
+        "groups start at multiples of eight"
+    );
     let cross = !c.cross_start.is_empty();
     let dt = _mm512_set1_pd(k.dt);
     let g = _mm512_set1_pd(k.g);
@@ -107,7 +115,7 @@ pub(crate) unsafe fn local_damped(
     let mut max_v = zero;
     let mut second_v = zero;
     let mut speed_v = zero;
-    let mut terms = [0.0f64; LANES];
+    let mut kinetic = _mm512_loadu_pd(s.kinetic.as_ptr());
     let mut at = from;
     while at + LANES <= n {
         if cross && c.cross_start[at] != c.cross_start[at + LANES] {
@@ -165,15 +173,10 @@ pub(crate) unsafe fn local_damped(
         let y = _mm512_add_pd(y, _mm512_mul_pd(dt, vy));
         _mm512_storeu_pd(c.x.as_mut_ptr().add(at), x);
         _mm512_storeu_pd(c.y.as_mut_ptr().add(at), y);
-        // the kinetic energy, summed disc after disc as in the scalar pass
+        // the kinetic energy, disc k's term into running sum k % 8 as in the
+        // scalar pass (groups start at multiples of eight)
         let speed2 = _mm512_add_pd(_mm512_mul_pd(vx, vx), _mm512_mul_pd(vy, vy));
-        _mm512_storeu_pd(
-            terms.as_mut_ptr(),
-            _mm512_mul_pd(_mm512_mul_pd(half, m), speed2),
-        );
-        for t in terms {
-            s.kinetic += t;
-        }
+        kinetic = _mm512_add_pd(kinetic, _mm512_mul_pd(_mm512_mul_pd(half, m), speed2));
         // the largest speed, lane by lane, with the scalar pass's select
         speed_v = _mm512_mask_blend_pd(
             _mm512_cmp_pd_mask::<_CMP_GT_OQ>(speed2, speed_v),
@@ -196,6 +199,7 @@ pub(crate) unsafe fn local_damped(
         }
         at += LANES;
     }
+    _mm512_storeu_pd(s.kinetic.as_mut_ptr(), kinetic);
     // the lanes' largest speed into the chunk's
     let mut speeds = [0.0f64; LANES];
     _mm512_storeu_pd(speeds.as_mut_ptr(), speed_v);
