@@ -968,7 +968,8 @@ fn contact_block<const MEASURE: bool>(
     let mut out = b.out;
     let mut own = b.own;
     let block_end = out.first_disc + out.force.len();
-    out.force.fill([0.0; 2]);
+    // as one run of floats: a memset, not a loop of 16-byte stores
+    out.force.as_flattened_mut().fill(0.0);
     // without rotation no torque is formed or read: it stays 0
     if cfg.rotation {
         out.torque.fill(0.0);
