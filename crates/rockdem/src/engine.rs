@@ -1475,8 +1475,9 @@ fn sub2(s: [f64; 2], f: [f64; 2]) -> [f64; 2] {
     [s[0] - f[0], s[1] - f[1]]
 }
 
-/// Running sums of a chunk's kinetic energy (see [`particle_chunk`]).
-const KINETIC_LANES: usize = 8;
+/// Running sums of a chunk's kinetic energy (see [`particle_chunk`]); the
+/// vector particle pass holds them as the lanes of one register.
+pub(crate) const KINETIC_LANES: usize = 8;
 
 /// Pairs per tile of the contact pass.
 const TILE: usize = 128;
@@ -1832,8 +1833,8 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
         }
     }
     s.unbalanced_sum = unbalanced_sum;
-    let k = &kinetic;
-    s.kinetic = ((k[0] + k[1]) + (k[2] + k[3])) + ((k[4] + k[5]) + (k[6] + k[7]));
+    let [k0, k1, k2, k3, k4, k5, k6, k7] = kinetic;
+    s.kinetic = ((k0 + k1) + (k2 + k3)) + ((k4 + k5) + (k6 + k7));
     s.max_disp_sq = max_disp_sq;
     s.second_disp_sq = second_disp_sq;
     s.max_speed_sq = max_speed_sq;

@@ -325,9 +325,6 @@ pub(crate) unsafe fn geometry8(
         _mm512_set1_pd(-c.kt),
     );
     let magnitude = _mm512_set1_epi64(i64::MAX);
-    // lane q of the first register, lane 8 + q of the second, alternating
-    let pairs_lo = _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11);
-    let pairs_hi = _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15);
     let fzero = _mm512_setzero_pd();
     let mut max_ratio = fzero;
     let (px, py) = (p.x.as_ptr().cast::<f64>(), p.y.as_ptr().cast::<f64>());
@@ -440,14 +437,12 @@ pub(crate) unsafe fn geometry8(
             ready = intact | open;
             // open pairs: +0 force and spring (adding +0 changes no sum)
             _mm512_mask_storeu_pd(spring.add(t), ready, _mm512_maskz_mov_pd(intact, slipped));
-            // the forces as (x, y) pairs: pairs 0..4 in one register, 4..8 in the other
-            let (f_x, f_y) = (
+            // the forces as (x, y) pairs
+            crate::motion_x86::store_xy_pairs(
+                out.force.as_mut_ptr().add(t).cast::<f64>(),
                 _mm512_maskz_mov_pd(intact, f_x),
                 _mm512_maskz_mov_pd(intact, f_y),
             );
-            let force = out.force.as_mut_ptr().add(t).cast::<f64>();
-            _mm512_storeu_pd(force, _mm512_permutex2var_pd(f_x, pairs_lo, f_y));
-            _mm512_storeu_pd(force.add(8), _mm512_permutex2var_pd(f_x, pairs_hi, f_y));
             if rotation {
                 _mm512_storeu_pd(out.ft.as_mut_ptr().add(t), _mm512_maskz_mov_pd(intact, f_t));
             }

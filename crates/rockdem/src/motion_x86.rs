@@ -16,6 +16,40 @@ use std::arch::x86_64::*;
 /// Discs per group.
 pub(crate) const LANES: usize = 8;
 
+// lane q of a group holds the discs k % 8 == q of the scalar pass's running
+// sums of the kinetic energy
+const _: () = assert!(LANES == crate::engine::KINETIC_LANES);
+
+/// The x and the y of eight (x, y) pairs at `src`, in two registers.
+///
+/// # Safety
+/// `src` must point to 16 readable floats; the CPU must have AVX-512F.
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn load_xy_pairs(src: *const f64) -> (__m512d, __m512d) {
+    let (lo, hi) = (_mm512_loadu_pd(src), _mm512_loadu_pd(src.add(8)));
+    let even = _mm512_setr_epi64(0, 2, 4, 6, 8, 10, 12, 14);
+    let odd = _mm512_setr_epi64(1, 3, 5, 7, 9, 11, 13, 15);
+    (
+        _mm512_permutex2var_pd(lo, even, hi),
+        _mm512_permutex2var_pd(lo, odd, hi),
+    )
+}
+
+/// Stores eight x and eight y as eight (x, y) pairs at `dst` (the layout of
+/// `Particles::force`): pairs 0..4 from one register, 4..8 from the other.
+///
+/// # Safety
+/// `dst` must point to 16 writable floats; the CPU must have AVX-512F.
+#[target_feature(enable = "avx512f")]
+#[inline]
+pub(crate) unsafe fn store_xy_pairs(dst: *mut f64, x: __m512d, y: __m512d) {
+    let lo = _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11);
+    let hi = _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15);
+    _mm512_storeu_pd(dst, _mm512_permutex2var_pd(x, lo, y));
+    _mm512_storeu_pd(dst.add(8), _mm512_permutex2var_pd(x, hi, y));
+}
+
 /// True when this CPU runs [`local_damped`].
 pub(crate) fn available() -> bool {
     is_x86_feature_detected!("avx512f")
@@ -102,15 +136,6 @@ pub(crate) unsafe fn local_damped(
     let one = _mm512_set1_pd(1.0);
     let minus_one = _mm512_set1_pd(-1.0);
     let abs_mask = _mm512_set1_epi64(i64::MAX);
-    // the x and the y of eight (x, y) pairs held in two registers, and back
-    let (even, odd) = (
-        _mm512_setr_epi64(0, 2, 4, 6, 8, 10, 12, 14),
-        _mm512_setr_epi64(1, 3, 5, 7, 9, 11, 13, 15),
-    );
-    let (pairs_lo, pairs_hi) = (
-        _mm512_setr_epi64(0, 8, 1, 9, 2, 10, 3, 11),
-        _mm512_setr_epi64(4, 12, 5, 13, 6, 14, 7, 15),
-    );
     // the two largest squared displacements, lane by lane
     let mut max_v = zero;
     let mut second_v = zero;
@@ -142,11 +167,9 @@ pub(crate) unsafe fn local_damped(
         }
         let m = _mm512_loadu_pd(c.mass.as_ptr().add(at));
         let force = c.force.as_mut_ptr().add(at).cast::<f64>();
-        let (lo, hi) = (_mm512_loadu_pd(force), _mm512_loadu_pd(force.add(8)));
-        let f_x = _mm512_permutex2var_pd(lo, even, hi);
-        let f_y = _mm512_sub_pd(_mm512_permutex2var_pd(lo, odd, hi), _mm512_mul_pd(m, g));
-        _mm512_storeu_pd(force, _mm512_permutex2var_pd(f_x, pairs_lo, f_y));
-        _mm512_storeu_pd(force.add(8), _mm512_permutex2var_pd(f_x, pairs_hi, f_y));
+        let (f_x, f_y) = load_xy_pairs(force);
+        let f_y = _mm512_sub_pd(f_y, _mm512_mul_pd(m, g));
+        store_xy_pairs(force, f_x, f_y);
         let mut vx = _mm512_loadu_pd(c.vx.as_ptr().add(at));
         let mut vy = _mm512_loadu_pd(c.vy.as_ptr().add(at));
         // -gamma |F| sign(v), sign(v) in {1, -1, 0} (0 for a NaN, as `sign`)
