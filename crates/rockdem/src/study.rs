@@ -150,19 +150,21 @@ impl StudySpec {
 
     /// The loading of the paper study: a servo-controlled platen between 0.125 and
     /// 4 m/s that keeps the platen imbalance near 8 % and the force ratio near
-    /// 3e-3, and a stop judged 0.05 % strain past the peak instead of 0.2 %.
+    /// 3e-3, and a stop judged 0.02 % strain past the peak instead of 0.2 %.
     /// At constant speed no single velocity serves the whole grid: 0.5 m/s (the
     /// `ucs` default) is 14 % too strong at k_t = 0.1 k_n, d_crit = 0.01 a_max,
     /// while the long bonds need 370 000 steps to reach 5 % strain. The servo
     /// slows down at every burst of breaks, so the shorter wait past the peak
-    /// found the same peak in every run tried (docs/paper-study.md).
+    /// finds the same peak in all 399 runs of the study that finish; at 0.01 %
+    /// four of them would stop on the drop of the loading's first points
+    /// (docs/paper-study.md).
     pub fn paper_loading() -> crate::params::LoadingParams {
         crate::params::LoadingParams {
             platen_velocity: 4.0,
             servo_imbalance: 0.08,
             servo_force_ratio: 3e-3,
             servo_range: 32.0,
-            stop_min_strain_past_peak: 5e-4,
+            stop_min_strain_past_peak: 2e-4,
             ..Default::default()
         }
     }
