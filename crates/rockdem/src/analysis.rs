@@ -413,7 +413,10 @@ pub struct CurveAnalysis {
     /// of the peak increment (dimensionless).
     pub toe_strain: Option<f64>,
     /// Young's modulus, Pa: slope of the least-squares line of stress against
-    /// strain over the pre-peak points inside the [`EWindow`] (>= 3 points).
+    /// strain over the pre-peak points inside the [`EWindow`] (>= 3 points),
+    /// on the rising branch: before the curve first rises above the window's
+    /// top (a partial failure and a higher second peak would otherwise bring
+    /// the reloading's points into the fit).
     pub youngs_modulus_pa: Option<f64>,
     /// The full fit behind `youngs_modulus_pa` (slope in Pa, intercept in Pa).
     pub youngs_fit: Option<LineFit>,
@@ -421,7 +424,8 @@ pub struct CurveAnalysis {
     pub e_window_indices: Option<(usize, usize)>,
     /// ISRM tangent modulus at 50 % of the peak increment, Pa: slope of the
     /// least-squares line through the pre-peak points whose increment lies in
-    /// `[0.4, 0.6]` of the peak increment (>= 2 points); otherwise the slope
+    /// `[0.4, 0.6]` of the peak increment, before the curve first rises above
+    /// 60 % (>= 2 points); otherwise the slope
     /// of the chord between the two points bracketing 50 %.
     pub e_t50_pa: Option<f64>,
     /// Secant modulus at 50 % of the peak increment, Pa:
@@ -575,6 +579,11 @@ pub fn analyse_curve(strain: &[f64], stress_pa: &[f64], window: EWindow) -> Curv
         return out;
     }
     let d = |i: usize| s[i] - s0;
+    // The rising branch below `top`: the points before the curve first rises
+    // above it. A sample that fails in part, drops and hardens again to a
+    // higher peak crosses the window a second time on its way there; those
+    // points lie on the damaged sample's reloading, not on the linear part.
+    let rising_end = |top: f64| (0..=pi).find(|&i| d(i) > top).unwrap_or(pi + 1);
 
     // Toe: first point above 1 % of the peak increment (always exists: the
     // peak itself qualifies).
@@ -588,7 +597,9 @@ pub fn analyse_curve(strain: &[f64], stress_pa: &[f64], window: EWindow) -> Curv
         out.note("e_window_indices", reason);
     } else {
         let band = (window.lo * inc)..=(window.hi * inc);
-        let idx: Vec<usize> = (0..=pi).filter(|&i| band.contains(&d(i))).collect();
+        let idx: Vec<usize> = (0..rising_end(window.hi * inc))
+            .filter(|&i| band.contains(&d(i)))
+            .collect();
         if idx.len() < 3 {
             let reason = format!(
                 "fewer than 3 pre-peak points in the {}-{} % window",
@@ -625,7 +636,9 @@ pub fn analyse_curve(strain: &[f64], stress_pa: &[f64], window: EWindow) -> Curv
 
     // Tangent modulus at 50 %.
     let band = (0.4 * inc)..=(0.6 * inc);
-    let idx: Vec<usize> = (0..=pi).filter(|&i| band.contains(&d(i))).collect();
+    let idx: Vec<usize> = (0..rising_end(0.6 * inc))
+        .filter(|&i| band.contains(&d(i)))
+        .collect();
     let fitted = if idx.len() >= 2 {
         let xs: Vec<f64> = idx.iter().map(|&i| e[i]).collect();
         let ys: Vec<f64> = idx.iter().map(|&i| s[i]).collect();
@@ -1212,6 +1225,35 @@ mod tests {
         let e_req = (0.01 * inc / qa).sqrt();
         let i_toe = (e_req / DE).floor() + 1.0;
         assert_close!(a.toe_strain.unwrap(), i_toe * DE, 1e-12);
+    }
+
+    #[test]
+    fn analyse_partial_failure_and_higher_second_peak() {
+        // In units of E DE: a rise of slope 1 to 30 at i = 30, a drop to 20 at
+        // i = 36, a reloading of slope 1/4 to the peak, 41, at i = 120. The
+        // window (20-60 % of 41: 8.2 to 24.6) is crossed twice; E must come
+        // from the first, linear rise alone (indices 9..=24), as must E_t50
+        // (16.4 to 24.6: indices 17..=24) and E_sec50 (20 at i = 20).
+        let units = |i: usize| match i {
+            0..=30 => i as f64,
+            31..=36 => 30.0 - (i - 30) as f64 * 10.0 / 6.0,
+            _ => 20.0 + (i - 36) as f64 / 4.0,
+        };
+        let e: Vec<f64> = (0..=140).map(|i| i as f64 * DE).collect();
+        let s: Vec<f64> = (0..=140)
+            .map(|i| {
+                S0 + E * DE * units(i.min(120)) - if i > 120 { 1e6 * (i - 120) as f64 } else { 0.0 }
+            })
+            .collect();
+        let a = analyse_curve(&e, &s, EWindow::default());
+        assert!(a.missing.is_empty(), "{:?}", a.missing);
+        assert_eq!(a.peak_index, Some(120));
+        assert_close!(a.ucs_increment_pa.unwrap(), 41.0 * E * DE, 1e-12);
+        assert_eq!(a.e_window_indices, Some((9, 24)));
+        assert_eq!(a.youngs_fit.unwrap().n, 16);
+        assert_close!(a.youngs_modulus_pa.unwrap(), E, 1e-9);
+        assert_close!(a.e_t50_pa.unwrap(), E, 1e-9);
+        assert_close!(a.e_sec50_pa.unwrap(), E, 1e-9);
     }
 
     #[test]
