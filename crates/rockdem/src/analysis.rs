@@ -579,11 +579,15 @@ pub fn analyse_curve(strain: &[f64], stress_pa: &[f64], window: EWindow) -> Curv
         return out;
     }
     let d = |i: usize| s[i] - s0;
-    // The rising branch below `top`: the points before the curve first rises
-    // above it. A sample that fails in part, drops and hardens again to a
-    // higher peak crosses the window a second time on its way there; those
-    // points lie on the damaged sample's reloading, not on the linear part.
-    let rising_end = |top: f64| (0..=pi).find(|&i| d(i) > top).unwrap_or(pi + 1);
+    // The points whose increment lies in [lo, hi] on the rising branch: before
+    // the curve first rises above hi. A sample that fails in part, drops and
+    // hardens again to a higher peak crosses the band a second time on its
+    // way there; those points lie on the damaged sample's reloading, not on
+    // the linear part.
+    let rising_band = |lo: f64, hi: f64| -> Vec<usize> {
+        let end = (0..=pi).find(|&i| d(i) > hi).unwrap_or(pi + 1);
+        (0..end).filter(|&i| (lo..=hi).contains(&d(i))).collect()
+    };
 
     // Toe: first point above 1 % of the peak increment (always exists: the
     // peak itself qualifies).
@@ -596,10 +600,7 @@ pub fn analyse_curve(strain: &[f64], stress_pa: &[f64], window: EWindow) -> Curv
         out.note("youngs_fit", reason);
         out.note("e_window_indices", reason);
     } else {
-        let band = (window.lo * inc)..=(window.hi * inc);
-        let idx: Vec<usize> = (0..rising_end(window.hi * inc))
-            .filter(|&i| band.contains(&d(i)))
-            .collect();
+        let idx = rising_band(window.lo * inc, window.hi * inc);
         if idx.len() < 3 {
             let reason = format!(
                 "fewer than 3 pre-peak points in the {}-{} % window",
@@ -635,10 +636,7 @@ pub fn analyse_curve(strain: &[f64], stress_pa: &[f64], window: EWindow) -> Curv
     let cross = (1..=pi).find(|&i| d(i) >= half);
 
     // Tangent modulus at 50 %.
-    let band = (0.4 * inc)..=(0.6 * inc);
-    let idx: Vec<usize> = (0..rising_end(0.6 * inc))
-        .filter(|&i| band.contains(&d(i)))
-        .collect();
+    let idx = rising_band(0.4 * inc, 0.6 * inc);
     let fitted = if idx.len() >= 2 {
         let xs: Vec<f64> = idx.iter().map(|&i| e[i]).collect();
         let ys: Vec<f64> = idx.iter().map(|&i| s[i]).collect();
