@@ -23,6 +23,8 @@
 //! sums do not depend on the number of threads.
 
 use crate::particles::Particles;
+use rayon::prelude::*;
+use std::ops::Range;
 
 /// The flat pair table.
 #[derive(Debug, Clone, Default)]
@@ -315,29 +317,224 @@ impl NeighborSearch {
         c.cross_fx = Vec::new();
         c.cross_fy = Vec::new();
         c.cross_torque = Vec::new();
-        let capacity = c.len() + c.len() / 16 + 16;
-        let mut new = Contacts {
-            i: Vec::with_capacity(capacity),
-            j: Vec::with_capacity(capacity),
-            bonded: Vec::with_capacity(capacity),
-            xi: Vec::with_capacity(capacity),
-            ..Contacts::default()
-        };
         if n == 0 {
+            let mut new = Contacts::default();
             build_blocks(n, &mut new);
             *c = new;
             return dropped;
         }
         let (grid, cell_of) = CellGrid::new(&p.x, &p.y, self.cutoff(p));
-        let mut scratch: Vec<u32> = Vec::new();
+        // The discs are searched in segments of consecutive i, in parallel at
+        // PARALLEL_MIN discs and more once there is an old table. A segment's
+        // pairs are the run of the sorted table that a search disc after disc
+        // would write there, so the table (and every bit that follows from it) is
+        // the same for any number of segments. Each segment writes into its room
+        // in the new arrays, its share of the old table and a sixteenth more
+        // (zeroed pages that cost nothing until written), and the rooms are then
+        // closed up in place. One segment has no room: it grows its own arrays,
+        // made here on the calling thread as large as the old table and a
+        // sixteenth more, which become the table (a first rebuild, whose size
+        // no one knows, is one segment, so that no thread of the pool holds a
+        // growing array of the whole table).
+        let parallel = n >= PARALLEL_MIN && !c.is_empty();
+        let len = if parallel {
+            n.div_ceil(REBUILD_SEGMENTS).max(MIN_BLOCK)
+        } else {
+            n
+        };
+        let ranges: Vec<Range<usize>> = (0..n.div_ceil(len))
+            .map(|k| k * len..((k + 1) * len).min(n))
+            .collect();
+        let olds: Vec<Range<usize>> = ranges.iter().map(|d| old_pairs(c, d)).collect();
+        let room_for = |o: &Range<usize>| o.len() + o.len() / 16 + 16;
+        let rooms: Vec<usize> = olds
+            .iter()
+            .map(|o| if parallel { room_for(o) } else { 0 })
+            .collect();
+        let total: usize = rooms.iter().sum();
+        let mut new = Contacts {
+            i: vec![0; total],
+            j: vec![0; total],
+            bonded: vec![false; total],
+            xi: vec![0.0; total],
+            ..Contacts::default()
+        };
+        let mut found: Vec<Found> = {
+            let (mut i, mut j) = (&mut new.i[..], &mut new.j[..]);
+            let (mut bonded, mut xi) = (&mut new.bonded[..], &mut new.xi[..]);
+            let mut segments = Vec::with_capacity(ranges.len());
+            for ((discs, old), &room) in ranges.into_iter().zip(&olds).zip(&rooms) {
+                let (i0, i1) = std::mem::take(&mut i).split_at_mut(room);
+                let (j0, j1) = std::mem::take(&mut j).split_at_mut(room);
+                let (b0, b1) = std::mem::take(&mut bonded).split_at_mut(room);
+                let (x0, x1) = std::mem::take(&mut xi).split_at_mut(room);
+                (i, j, bonded, xi) = (i1, j1, b1, x1);
+                let grown = if parallel { 0 } else { room_for(old) };
+                segments.push(Segment {
+                    discs,
+                    old: old.start,
+                    room: (i0, j0, b0, x0),
+                    found: Found {
+                        overflow: Pairs::with_capacity(grown),
+                        ..Found::default()
+                    },
+                });
+            }
+            let reach = self.reach + self.skin;
+            let search = |s: Segment| s.search(p, c, &grid, &cell_of, reach);
+            if segments.len() > 1 && rayon::current_num_threads() > 1 {
+                segments.into_par_iter().map(search).collect()
+            } else {
+                segments.into_iter().map(search).collect()
+            }
+        };
+        drop((grid, cell_of));
+        // the old table goes before the new one's force arrays are made
+        *c = Contacts::default();
+        let m: usize = found.iter().map(|f| f.pairs).sum();
+        if !parallel {
+            let mut f = found;
+            let grown = std::mem::take(&mut f[0].overflow);
+            (new.i, new.j, new.bonded, new.xi) = (grown.0, grown.1, grown.2, grown.3);
+            // A first rebuild starts from an empty table, so its arrays grew by
+            // doubling and hold up to twice the pairs (at a million discs, 38
+            // bytes a disc of slack): give it back before the force arrays are
+            // made.
+            trim(&mut new.i);
+            trim(&mut new.j);
+            trim(&mut new.bonded);
+            trim(&mut new.xi);
+            found = f;
+        } else if found.iter().all(|f| f.overflow.0.is_empty()) {
+            // close up the rooms: each run moves down, never past its own start
+            let (mut to, mut from) = (0, 0);
+            for (f, room) in found.iter().zip(&rooms) {
+                let run = from..from + f.pairs;
+                new.i.copy_within(run.clone(), to);
+                new.j.copy_within(run.clone(), to);
+                new.bonded.copy_within(run.clone(), to);
+                new.xi.copy_within(run, to);
+                (to, from) = (to + f.pairs, from + room);
+            }
+            // the rooms' last sixteenth back to the system
+            for v in [&mut new.i, &mut new.j] {
+                v.truncate(m);
+                v.shrink_to_fit();
+            }
+            new.bonded.truncate(m);
+            new.bonded.shrink_to_fit();
+            new.xi.truncate(m);
+            new.xi.shrink_to_fit();
+        } else {
+            // a segment outgrew its room (a loose sample packing together): the
+            // table is put together anew
+            let (mut i, mut j) = (Vec::with_capacity(m), Vec::with_capacity(m));
+            let (mut bonded, mut xi) = (Vec::with_capacity(m), Vec::with_capacity(m));
+            let mut from = 0;
+            for (f, room) in found.iter().zip(&rooms) {
+                let run = from..from + f.pairs.min(*room);
+                i.extend_from_slice(&new.i[run.clone()]);
+                j.extend_from_slice(&new.j[run.clone()]);
+                bonded.extend_from_slice(&new.bonded[run.clone()]);
+                xi.extend_from_slice(&new.xi[run]);
+                i.extend_from_slice(&f.overflow.0);
+                j.extend_from_slice(&f.overflow.1);
+                bonded.extend_from_slice(&f.overflow.2);
+                xi.extend_from_slice(&f.overflow.3);
+                from += room;
+            }
+            (new.i, new.j, new.bonded, new.xi) = (i, j, bonded, xi);
+        }
+        for f in found {
+            dropped.extend(f.dropped);
+        }
+        new.fx.resize(m, 0.0);
+        new.fy.resize(m, 0.0);
+        build_blocks(n, &mut new);
+        *c = new;
+        dropped
+    }
+}
 
-        let mut old = 0usize;
-        for (i, &cell) in cell_of.iter().enumerate() {
+/// Segments of a parallel rebuild: about this many, of at least [`MIN_BLOCK`]
+/// discs (the table does not depend on it).
+const REBUILD_SEGMENTS: usize = 64;
+
+/// The pairs of the old table whose i lies in `discs`: a run, the table being
+/// sorted by `(i, j)`.
+fn old_pairs(c: &Contacts, discs: &Range<usize>) -> Range<usize> {
+    let first = |d: usize| c.i.partition_point(|&i| (i as usize) < d);
+    first(discs.start)..first(discs.end)
+}
+
+/// One segment of a rebuild: the pairs whose i lies in `discs`, found from the
+/// cell grid, given the state of the same pair in the old table and written into
+/// the segment's room in the new arrays.
+struct Segment<'a> {
+    discs: Range<usize>,
+    /// The first pair of the old table with i in `discs`.
+    old: usize,
+    /// i, j, bonded and xi of the new pairs.
+    room: (&'a mut [u32], &'a mut [u32], &'a mut [bool], &'a mut [f64]),
+    found: Found,
+}
+
+/// i, j, bonded and xi of pairs.
+#[derive(Default)]
+struct Pairs(Vec<u32>, Vec<u32>, Vec<bool>, Vec<f64>);
+
+impl Pairs {
+    fn with_capacity(n: usize) -> Self {
+        let v = || Vec::with_capacity(n);
+        Pairs(v(), v(), Vec::with_capacity(n), Vec::with_capacity(n))
+    }
+}
+
+/// What a segment of a rebuild found.
+#[derive(Default)]
+struct Found {
+    /// Its pairs: the first in its room, the rest in `overflow`.
+    pairs: usize,
+    overflow: Pairs,
+    /// The bonded pairs of the old table that the new one no longer holds.
+    dropped: Vec<(u32, u32)>,
+}
+
+impl Segment<'_> {
+    fn push(&mut self, pair: (u32, u32, bool, f64)) {
+        let (i, j, bonded, xi) = &mut self.room;
+        let k = self.found.pairs;
+        if k < i.len() {
+            (i[k], j[k], bonded[k], xi[k]) = pair;
+        } else {
+            let o = &mut self.found.overflow;
+            o.0.push(pair.0);
+            o.1.push(pair.1);
+            o.2.push(pair.2);
+            o.3.push(pair.3);
+        }
+        self.found.pairs += 1;
+    }
+
+    /// Finds the segment's pairs `i < j` within `reach` of touching (`reach` is
+    /// `d_crit + skin`), in `(i, j)` order, merging in the old table `c`.
+    fn search(
+        mut self,
+        p: &Particles,
+        c: &Contacts,
+        grid: &CellGrid,
+        cell_of: &[u32],
+        reach: f64,
+    ) -> Found {
+        let mut scratch: Vec<u32> = Vec::new();
+        let mut old = self.old;
+        let key = |k: usize| ((c.i[k] as u64) << 32) | c.j[k] as u64;
+        for i in self.discs.clone() {
             // every disc of the 3 x 3 cells is a candidate; the kept ones are
             // written without a branch (which would be mispredicted on about half
             // of them): each overwrites the slot until one is kept
             let mut runs: [&[u32]; 3] = [&[]; 3];
-            for (slot, run) in runs.iter_mut().zip(grid.rows_around(cell)) {
+            for (slot, run) in runs.iter_mut().zip(grid.rows_around(cell_of[i])) {
                 *slot = run;
             }
             let total: usize = runs.iter().map(|r| r.len()).sum();
@@ -349,7 +546,7 @@ impl NeighborSearch {
                     let j = jj as usize;
                     let ddx = p.x[i] - p.x[j];
                     let ddy = p.y[i] - p.y[j];
-                    let reach = p.radius[i] + p.radius[j] + self.reach + self.skin;
+                    let reach = p.radius[i] + p.radius[j] + reach;
                     scratch[kept] = jj;
                     kept += usize::from((j > i) & (ddx * ddx + ddy * ddy < reach * reach));
                 }
@@ -358,46 +555,30 @@ impl NeighborSearch {
             scratch.sort_unstable();
             for &jj in &scratch {
                 // advance the old list to (i, jj), carrying the state of a matching pair
-                let key = ((i as u64) << 32) | jj as u64;
-                while old < c.len() && (((c.i[old] as u64) << 32) | c.j[old] as u64) < key {
+                let want = ((i as u64) << 32) | jj as u64;
+                while old < c.len() && key(old) < want {
                     if c.bonded[old] {
-                        dropped.push((c.i[old], c.j[old]));
+                        self.found.dropped.push((c.i[old], c.j[old]));
                     }
                     old += 1;
                 }
-                let (bonded, xi) = if old < c.len() && c.i[old] as usize == i && c.j[old] == jj {
+                let (bonded, xi) = if old < c.len() && key(old) == want {
                     old += 1;
                     (c.bonded[old - 1], c.xi[old - 1])
                 } else {
                     (false, 0.0)
                 };
-                new.i.push(i as u32);
-                new.j.push(jj);
-                new.bonded.push(bonded);
-                new.xi.push(xi);
+                self.push((i as u32, jj, bonded, xi));
             }
         }
-        drop((grid, cell_of, scratch));
-        let m = new.i.len();
-        dropped.extend(
-            (old..c.len())
-                .filter(|&k| c.bonded[k])
-                .map(|k| (c.i[k], c.j[k])),
-        );
-        // the old table goes before the new one's force arrays are made
-        *c = Contacts::default();
-        // The first rebuild starts from an empty table, so its arrays grew by
-        // doubling and hold up to twice the pairs (at a million discs, 38 bytes
-        // a disc of slack): give it back before the force arrays are made.
-        trim(&mut new.i);
-        trim(&mut new.j);
-        trim(&mut new.bonded);
-        trim(&mut new.xi);
-        new.fx.resize(m, 0.0);
-        new.fy.resize(m, 0.0);
-        build_blocks(n, &mut new);
-        *c = new;
-        dropped
+        // the old pairs of the segment past its last new one
+        while old < c.len() && (c.i[old] as usize) < self.discs.end {
+            if c.bonded[old] {
+                self.found.dropped.push((c.i[old], c.j[old]));
+            }
+            old += 1;
+        }
+        self.found
     }
 }
 
@@ -566,65 +747,83 @@ pub fn block_len(n: usize) -> usize {
 /// engine's blocks rest on it (each block's pairs read discs of its own and, as
 /// j, of later blocks only).
 pub fn build_blocks(n: usize, c: &mut Contacts) {
-    for k in 0..c.len() {
-        let (i, j) = (c.i[k], c.j[k]);
-        assert!(
-            i < j && (j as usize) < n && (k == 0 || (c.i[k - 1], c.j[k - 1]) < (i, j)),
-            "pair {k} ({i}, {j}): the table must be sorted, with i < j < {n}"
-        );
-    }
     c.block_discs = n;
     let len = block_len(n);
     let blocks = n.div_ceil(len);
-    let block_of = |p: u32| p as usize / len;
-    c.block_pairs.clear();
+    // the table is sorted by i, so each block's pairs are one run (checked below)
+    let first = |d: usize| c.i.partition_point(|&i| (i as usize) < d) as u32;
+    let block_pairs: Vec<u32> = (0..blocks)
+        .map(|b| first(b * len))
+        .chain([c.len() as u32])
+        .collect();
+    // pair k is in order: i < j < n, and after the pair before it
+    let ordered = |k: usize| {
+        let (i, j) = (c.i[k], c.j[k]);
+        i < j && (j as usize) < n && (k == 0 || (c.i[k - 1], c.j[k - 1]) < (i, j))
+    };
+    // Each block checks its pairs (together the blocks check every pair, the
+    // table's cut being monotone) and lists the j of its cross pairs, in pair
+    // order.
+    let scan = |b: usize| -> Result<Vec<u32>, usize> {
+        let end = (b + 1) * len;
+        let mut cross = Vec::new();
+        for k in block_pairs[b] as usize..block_pairs[b + 1] as usize {
+            if !ordered(k) {
+                return Err(k);
+            }
+            if c.j[k] as usize >= end {
+                cross.push(c.j[k]);
+            }
+        }
+        Ok(cross)
+    };
+    let scanned: Vec<Result<Vec<u32>, usize>> = if blocks > 1 && rayon::current_num_threads() > 1 {
+        (0..blocks).into_par_iter().map(scan).collect()
+    } else {
+        (0..blocks).map(scan).collect()
+    };
+    let bad = if block_pairs[0] == 0 && block_pairs.windows(2).all(|w| w[0] <= w[1]) {
+        scanned.iter().find_map(|r| r.as_ref().err().copied())
+    } else {
+        // a cut that is not monotone (or pairs without discs): the table is not
+        // sorted by i
+        (0..c.len()).find(|&k| !ordered(k))
+    };
+    if let Some(k) = bad {
+        let (i, j) = (c.i[k], c.j[k]);
+        panic!("pair {k} ({i}, {j}): the table must be sorted, with i < j < {n}");
+    }
+    let cross: Vec<Vec<u32>> = scanned.into_iter().map(|r| r.expect("checked")).collect();
+    c.block_pairs = block_pairs;
     c.block_cross.clear();
+    c.block_cross.push(0);
+    let mut m = 0u32;
+    for list in &cross {
+        m += list.len() as u32;
+        c.block_cross.push(m);
+    }
+    let m = m as usize;
+    for v in [&mut c.cross_fx, &mut c.cross_fy, &mut c.cross_torque] {
+        v.clear();
+        v.resize(m, 0.0);
+    }
     c.cross_of.clear();
     c.cross_start.clear();
-    // pairs are sorted by i: each block's pairs are one run
-    let mut k = 0;
-    let mut cross = 0u32;
-    for b in 0..blocks {
-        c.block_pairs.push(k as u32);
-        c.block_cross.push(cross);
-        while k < c.len() && block_of(c.i[k]) == b {
-            if block_of(c.j[k]) != b {
-                cross += 1;
-            }
-            k += 1;
-        }
-    }
-    c.block_pairs.push(k as u32);
-    c.block_cross.push(cross);
-    let m = cross as usize;
-    c.cross_fx.clear();
-    c.cross_fx.resize(m, 0.0);
-    c.cross_fy.clear();
-    c.cross_fy.resize(m, 0.0);
-    c.cross_torque.clear();
-    c.cross_torque.resize(m, 0.0);
     if m == 0 {
         return;
     }
     c.cross_start.resize(n + 1, 0);
-    for k in 0..c.len() {
-        if block_of(c.i[k]) != block_of(c.j[k]) {
-            c.cross_start[c.j[k] as usize + 1] += 1;
-        }
+    for &j in cross.iter().flatten() {
+        c.cross_start[j as usize + 1] += 1;
     }
     for p in 0..n {
         c.cross_start[p + 1] += c.cross_start[p];
     }
     let mut fill = c.cross_start[..n].to_vec();
     c.cross_of.resize(m, 0);
-    let mut slot = 0u32;
-    for k in 0..c.len() {
-        let j = c.j[k] as usize;
-        if block_of(c.i[k]) != block_of(j as u32) {
-            c.cross_of[fill[j] as usize] = slot;
-            fill[j] += 1;
-            slot += 1;
-        }
+    for (slot, &j) in cross.iter().flatten().enumerate() {
+        c.cross_of[fill[j as usize] as usize] = slot as u32;
+        fill[j as usize] += 1;
     }
 }
 
@@ -778,6 +977,136 @@ mod tests {
             holds_every_pair(&p, &c, &format!("round {round}"));
         }
         assert!(ns.partial_searches >= 10, "{}", ns.partial_searches);
+    }
+
+    /// A rebuild above PARALLEL_MIN searches segments of the discs in parallel:
+    /// on one thread and on two it finds the brute-force pairs, carries each kept
+    /// pair's state, lists the bonded pairs it dropped in pair order, and gives
+    /// the same table, through both ways of putting the segments together (each
+    /// in its room; one outgrowing it).
+    #[test]
+    fn a_parallel_rebuild_finds_the_brute_force_pairs_and_keeps_state() {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let discs: Vec<Disc> = (0..PARALLEL_MIN + 900)
+            .map(|_| Disc {
+                x: rng.gen_range(0.0..1600.0),
+                y: rng.gen_range(0.0..1200.0),
+                r: rng.gen_range(2.0..5.0),
+            })
+            .collect();
+        let mut p = Particles::from_discs(&discs, 1.0, 1.0);
+        let n = p.len();
+        let (skin, reach) = (0.5, 0.2);
+        let pairs = |c: &Contacts| -> Vec<(u32, u32)> {
+            c.i.iter().cloned().zip(c.j.iter().cloned()).collect()
+        };
+        let pool = |t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .unwrap()
+        };
+        // rebuilds (ns, c) on one and on two threads: the same table and drops
+        let rebuild_both = |ns: &mut NeighborSearch, c: &mut Contacts, p: &Particles| {
+            let (mut ns1, mut c1) = (ns.clone(), c.clone());
+            let dropped1 = pool(1).install(|| ns1.rebuild(p, &mut c1));
+            let dropped = pool(2).install(|| ns.rebuild(p, c));
+            assert_eq!(dropped, dropped1);
+            assert_eq!((&c.i, &c.j, &c.bonded), (&c1.i, &c1.j, &c1.bonded));
+            assert_eq!(
+                c.xi.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                c1.xi.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
+            assert_eq!(
+                (&c.block_pairs, &c.block_cross),
+                (&c1.block_pairs, &c1.block_cross)
+            );
+            assert_eq!(
+                (&c.cross_start, &c.cross_of),
+                (&c1.cross_start, &c1.cross_of)
+            );
+            dropped
+        };
+        let mut ns = NeighborSearch::new(skin, reach);
+        let mut c = Contacts::default();
+        assert!(rebuild_both(&mut ns, &mut c, &p).is_empty());
+        assert_eq!(pairs(&c), brute_force(&p, reach + skin));
+        let gap = |p: &Particles, i: usize, j: usize| {
+            ((p.x[i] - p.x[j]).powi(2) + (p.y[i] - p.y[j]).powi(2)).sqrt()
+                - p.radius[i]
+                - p.radius[j]
+        };
+        // bond every pair within reach, with a state of its own; then move the
+        // discs a little and every 50th one far: its bonds leave the table
+        let mut state = std::collections::BTreeMap::new();
+        for k in 0..c.len() {
+            let (i, j) = (c.i[k] as usize, c.j[k] as usize);
+            c.bonded[k] = gap(&p, i, j) <= reach;
+            c.xi[k] = k as f64 + 0.5;
+            state.insert((c.i[k], c.j[k]), (c.bonded[k], c.xi[k]));
+        }
+        for k in 0..n {
+            p.x[k] += 0.02 * (k % 7) as f64;
+            if k % 50 == 0 {
+                p.y[k] += 3000.0;
+            }
+        }
+        let dropped = rebuild_both(&mut ns, &mut c, &p);
+        assert_eq!(pairs(&c), brute_force(&p, reach + skin));
+        let expected: Vec<(u32, u32)> = state
+            .iter()
+            .filter(|&(pair, &(bonded, _))| {
+                bonded && c.i.iter().zip(&c.j).all(|(&i, &j)| (i, j) != *pair)
+            })
+            .map(|(&pair, _)| pair)
+            .collect();
+        assert!(expected.len() > 100, "{} bonds dropped", expected.len());
+        assert_eq!(dropped, expected);
+        for k in 0..c.len() {
+            let (bonded, xi) = state
+                .get(&(c.i[k], c.j[k]))
+                .copied()
+                .unwrap_or((false, 0.0));
+            assert_eq!((c.bonded[k], c.xi[k]), (bonded, xi), "pair {k}");
+        }
+        // packed a fifth closer: far more pairs than the segments' rooms hold
+        let before = c.len();
+        for k in 0..n {
+            (p.x[k], p.y[k]) = (0.8 * p.x[k], 0.8 * p.y[k]);
+        }
+        rebuild_both(&mut ns, &mut c, &p);
+        assert!(
+            c.len() > before + before / 8,
+            "{} pairs, {before} before",
+            c.len()
+        );
+        assert_eq!(pairs(&c), brute_force(&p, reach + skin));
+    }
+
+    /// The blocks check the table they cut: a pair out of order, anywhere in a
+    /// table of one block or of several, is refused.
+    #[test]
+    fn blocks_refuse_a_table_out_of_order() {
+        for n in [100, 3 * PARALLEL_MIN] {
+            for bad in [0, n / 2, n - 3] {
+                let mut c = Contacts::default();
+                for i in 0..n as u32 - 1 {
+                    c.i.push(i);
+                    c.j.push(i + 1);
+                }
+                c.i.swap(bad, bad + 1);
+                c.j.swap(bad, bad + 1);
+                let r = std::panic::catch_unwind(move || build_blocks(n, &mut c));
+                let message = *r.expect_err("refused").downcast::<String>().unwrap();
+                assert!(message.contains("must be sorted"), "{message}");
+            }
+            let mut c = Contacts::default();
+            (c.i, c.j) = (vec![0, 1], vec![1, n as u32]);
+            assert!(
+                std::panic::catch_unwind(move || build_blocks(n, &mut c)).is_err(),
+                "j = n"
+            );
+        }
     }
 
     #[test]
