@@ -13,36 +13,48 @@ fn sample(params: &Params) -> Result<Sample, Failure> {
     Ok(prepare(params, discs, steps, &mut Silent)?)
 }
 
-/// Loads `sample` on for `windows` timed runs of `steps` steps on `threads`
-/// threads; ns per particle-step of each run, in the order they ran. The sample is not
-/// copied (a copy would double the peak memory measured at a million discs): a
-/// second call goes on from where the first one stopped, a little further into
-/// the test.
+/// Loads `sample` on for one timed run of `steps` steps per entry of `schedule`,
+/// each on the number of threads the entry names; ns per particle-step of each
+/// run, in the order they ran. Each thread count is warmed up first (caches, the
+/// first neighbour rebuild). The sample is not copied (a copy would double the
+/// peak memory measured at a million discs): each run goes on from where the one
+/// before stopped, a little further into the test.
 fn time_loading(
     sample: &mut Sample,
     params: &Params,
-    threads: usize,
+    schedule: &[usize],
     steps: u64,
-    windows: usize,
 ) -> Result<Vec<f64>, Failure> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| Failure::bad_input(format!("cannot start {threads} threads: {e}")))?;
+    let mut counts = schedule.to_vec();
+    counts.sort_unstable();
+    counts.dedup();
+    let pools = counts
+        .iter()
+        .map(|&t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .map(|pool| (t, pool))
+                .map_err(|e| Failure::bad_input(format!("cannot start {t} threads: {e}")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let pool = |t: usize| &pools.iter().find(|(c, _)| *c == t).expect("a pool").1;
     let e = &mut sample.engine;
     e.wall_mut(WallId::Top).normal_velocity = params.loading.platen_velocity;
     let n = e.particles.len() as f64;
+    for &t in &counts {
+        pool(t).install(|| e.run(steps / 4));
+    }
     let mut times = Vec::new();
-    pool.install(|| {
-        e.run(steps / 4); // warm-up: caches, first neighbour rebuild
-        for _ in 0..windows {
-            let t = Instant::now();
+    for &t in schedule {
+        pool(t).install(|| {
+            let start = Instant::now();
             e.run(steps);
-            times.push(t.elapsed().as_secs_f64() * 1e9 / (n * steps as f64));
-            // hand the breaks over, untimed, as a test does at its records
-            e.take_breaks();
-        }
-    });
+            times.push(start.elapsed().as_secs_f64() * 1e9 / (n * steps as f64));
+        });
+        // hand the breaks over, untimed, as a test does at its records
+        e.take_breaks();
+    }
     if let Some(f) = e.fault {
         return Err(failed(format!(
             "the benchmark sample went unstable at step {} ({:?}): no figure to report",
@@ -87,6 +99,9 @@ fn memory_read_gb_s(threads: usize) -> f64 {
 }
 
 /// The median of `v` (not empty).
+/// Rounds at the large case, each a run on one thread and then one on all.
+const LARGE_ROUNDS: usize = 5;
+
 fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);
@@ -185,7 +200,7 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     say("preparing the default 4000-disc sample (its shipped packing, bonding, release) ...");
     let mut s4k = sample(&p4k)?;
     // seven runs of 0.3 s each: bursts of the host's load fall into a few of them
-    let runs_4k = time_loading(&mut s4k, &p4k, 1, steps, 7)?;
+    let runs_4k = time_loading(&mut s4k, &p4k, &[1; 7], steps)?;
     let ns_4k = median(&runs_4k);
     drop(s4k);
 
@@ -196,8 +211,20 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
     ));
     let mut sl = sample(&pl)?;
     let n_large = sl.engine.particles.len();
-    let runs_large_1 = time_loading(&mut sl, &pl, 1, steps / 4, 3)?;
-    let runs_large_all = time_loading(&mut sl, &pl, all, steps / 4, 3)?;
+    // One thread and all threads take turns, and the speed-up is the median of
+    // the ratios of each round's two runs: this host moves between speeds
+    // within a minute, and three runs on one thread and then three on two
+    // measured its drift as much as the threads (1.66x and 2.0x in two sets
+    // ten minutes apart).
+    let schedule: Vec<usize> = (0..LARGE_ROUNDS).flat_map(|_| [1, all]).collect();
+    let runs = time_loading(&mut sl, &pl, &schedule, steps / 4)?;
+    let runs_large_1: Vec<f64> = runs.iter().step_by(2).copied().collect();
+    let runs_large_all: Vec<f64> = runs.iter().skip(1).step_by(2).copied().collect();
+    let speedups: Vec<f64> = runs_large_1
+        .iter()
+        .zip(&runs_large_all)
+        .map(|(one, all)| one / all)
+        .collect();
     let (ns_large_1, ns_large_all) = (median(&runs_large_1), median(&runs_large_all));
     let bytes_per_particle = peak_resident_bytes().map(|b| b as f64 / n_large as f64);
     drop(sl);
@@ -216,7 +243,8 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         "ns_per_particle_step_4k_1t": ns_4k,
         "runs_4k_1t": runs_4k,
         "particles_large": n_large,
-        "speedup_large": ns_large_1 / ns_large_all,
+        "speedup_large": median(&speedups),
+        "speedup_large_runs": speedups,
         "threads": all,
         "memory_read_gb_s_1t": read_1,
         "memory_read_gb_s_all": read_all,
@@ -234,7 +262,7 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
         println!("{out}");
     } else {
         println!(
-            "rockdem {} engine benchmark (median of 7 runs at 4000 discs, of 3 at the large case; loading step)",
+            "rockdem {} engine benchmark (median of 7 runs at 4000 discs, of {LARGE_ROUNDS} rounds at the large case; loading step)",
             rockdem::VERSION
         );
         println!("  bonded 4000-disc deposit, 1 thread        {ns_4k:8.1} ns / particle-step");
@@ -242,6 +270,10 @@ pub fn run(a: BenchArgs) -> Result<(), Failure> {
             "  bonded {n_large}-disc lattice, 1 thread     {ns_large_1:8.1} ns / particle-step"
         );
         println!("  bonded {n_large}-disc lattice, {all} threads    {ns_large_all:8.1} ns / particle-step");
+        println!(
+            "  speed-up, 1 to {all} threads (each round's)   {:8.2}x",
+            median(&speedups)
+        );
         if let Some(b) = bytes_per_particle {
             println!("  peak resident memory                      {b:8.1} bytes / particle");
         }

@@ -321,19 +321,23 @@ fn run_ucs(
     Ok(())
 }
 
-/// Gives every buffer of 4 MiB or more its own mapping, returned to the system
+/// Gives every buffer of 1 MiB or more its own mapping, returned to the system
 /// when it is freed. By default glibc raises that threshold to the size of the
 /// first such buffer freed, and then serves the big buffers of a large sample
 /// (the pair table, made anew at every neighbour rebuild) from its heap, whose
 /// freed holes stay resident: at a million discs that was about 30 bytes a
-/// disc (docs/performance.md). The buffers of samples below about 150 000
-/// discs stay under the threshold and are served as before.
+/// disc (docs/performance.md). At 4 MiB the buffers of 1 to 4 MiB a million
+/// discs also has (the bond flags, the cell grid, the cross-pair index) still
+/// came from the heaps of whichever threads did the rebuilds, and the peak crept
+/// up by 3 to 15 bytes a disc a rebuild (twenty-first session). The buffers of
+/// samples below about 40 000 discs stay under the threshold and are served as
+/// before.
 fn keep_large_buffers_returnable() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     // SAFETY: mallopt only sets an allocator parameter; it is called before any
     // other thread exists.
     unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 4 << 20);
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 1 << 20);
     }
 }
 

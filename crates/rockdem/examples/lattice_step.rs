@@ -3,6 +3,9 @@
 //! (defaults 1000000 500 1). THREADS may be a list, `1,2`: each count in turn
 //! goes on with the same sample, as `rockdem bench` does. Prints ns per
 //! particle-step of three timed runs and the neighbour rebuilds they took.
+//! With STEPS = 0 it times whole rebuilds of the pair table instead: eight
+//! rounds, each count of THREADS in turn, and prints each count's median and
+//! fastest.
 use rockdem::run::Silent;
 use rockdem::walls::WallId;
 
@@ -28,6 +31,33 @@ fn main() {
     let e = &mut s.engine;
     e.wall_mut(WallId::Top).normal_velocity = p.loading.platen_velocity;
     let n = e.particles.len() as f64;
+    if steps == 0 {
+        let pools: Vec<_> = threads
+            .iter()
+            .map(|&t| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(t)
+                    .build()
+                    .expect("threads")
+            })
+            .collect();
+        let mut ms = vec![Vec::new(); threads.len()];
+        for _ in 0..8 {
+            for (k, pool) in pools.iter().enumerate() {
+                let t0 = std::time::Instant::now();
+                pool.install(|| e.rebuild_neighbors());
+                ms[k].push(t0.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        for (t, mut v) in threads.into_iter().zip(ms) {
+            v.sort_by(f64::total_cmp);
+            println!(
+                "{t} threads: rebuild {:.1} ms median, {:.1} fastest",
+                v[4], v[0]
+            );
+        }
+        return;
+    }
     for t in threads {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(t)
