@@ -5,6 +5,43 @@ use rockdem::run::Silent;
 struct Cached {
     discs: Vec<rockdem::particles::Disc>,
     steps: u64,
+    /// The packing's configuration (`study::packing_params`, as TOML); absent in
+    /// caches written before it was kept.
+    #[serde(default)]
+    made_by: Option<String>,
+}
+
+/// Says on stderr how the configuration that made a cached packing differs
+/// from this run's (a packing deposited otherwise may be reused on purpose, as
+/// docs/paper-study.md does, but never unawares).
+fn warn_if_made_otherwise(made_by: Option<&str>, now: &str) {
+    let Some(made_by) = made_by else {
+        eprintln!("PACKING_CACHE: made by an unknown configuration (a cache older than the check)");
+        return;
+    };
+    // each setting as `section.key = value`
+    let settings = |toml: &str| -> Vec<String> {
+        let mut section = String::new();
+        let mut v = Vec::new();
+        for l in toml.lines().map(str::trim).filter(|l| !l.is_empty()) {
+            match l.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                Some(name) => section = format!("{name}."),
+                None => v.push(format!("{section}{l}")),
+            }
+        }
+        v
+    };
+    let then: std::collections::BTreeSet<String> = settings(made_by).into_iter().collect();
+    let differ: Vec<String> = settings(now)
+        .into_iter()
+        .filter(|l| !then.contains(l))
+        .collect();
+    if !differ.is_empty() {
+        eprintln!(
+            "PACKING_CACHE: the cached packing was made with other packing settings; this run has {}",
+            differ.join(", ")
+        );
+    }
 }
 
 fn main() {
@@ -17,10 +54,13 @@ fn main() {
     let p = Params::from_toml("", &sets).unwrap();
     let t = std::time::Instant::now();
     let cache = std::env::var("PACKING_CACHE").ok();
+    let made_by = toml::to_string(&rockdem::study::packing_params(&p)).unwrap();
     let (discs, dep) = match cache.as_ref().and_then(|c| std::fs::read_to_string(c).ok()) {
-        Some(text) => toml::from_str::<Cached>(&text)
-            .map(|c| (c.discs, c.steps))
-            .unwrap(),
+        Some(text) => {
+            let c = toml::from_str::<Cached>(&text).unwrap();
+            warn_if_made_otherwise(c.made_by.as_deref(), &made_by);
+            (c.discs, c.steps)
+        }
         None => {
             let r = rockdem::sample::packing_discs(&p, &mut Silent).unwrap();
             if let Some(c) = &cache {
@@ -29,6 +69,7 @@ fn main() {
                     toml::to_string(&Cached {
                         discs: r.0.clone(),
                         steps: r.1,
+                        made_by: Some(made_by.clone()),
                     })
                     .unwrap(),
                 )
