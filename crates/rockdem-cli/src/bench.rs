@@ -98,10 +98,10 @@ fn memory_read_gb_s(threads: usize) -> f64 {
     (LEN * 8) as f64 / best / 1e9
 }
 
-/// The median of `v` (not empty).
 /// Rounds at the large case, each a run on one thread and then one on all.
 const LARGE_ROUNDS: usize = 5;
 
+/// The median of `v` (not empty).
 fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
     s.sort_by(f64::total_cmp);

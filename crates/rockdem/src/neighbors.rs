@@ -393,9 +393,8 @@ impl NeighborSearch {
         *c = Contacts::default();
         let m: usize = found.iter().map(|f| f.pairs).sum();
         if !parallel {
-            let mut f = found;
-            let grown = std::mem::take(&mut f[0].overflow);
-            (new.i, new.j, new.bonded, new.xi) = (grown.0, grown.1, grown.2, grown.3);
+            let Pairs(i, j, bonded, xi) = std::mem::take(&mut found[0].overflow);
+            (new.i, new.j, new.bonded, new.xi) = (i, j, bonded, xi);
             // A first rebuild starts from an empty table, so its arrays grew by
             // doubling and hold up to twice the pairs (at a million discs, 38
             // bytes a disc of slack): give it back before the force arrays are
@@ -404,7 +403,6 @@ impl NeighborSearch {
             trim(&mut new.j);
             trim(&mut new.bonded);
             trim(&mut new.xi);
-            found = f;
         } else if found.iter().all(|f| f.overflow.0.is_empty()) {
             // close up the rooms: each run moves down, never past its own start
             let (mut to, mut from) = (0, 0);
@@ -485,8 +483,12 @@ struct Pairs(Vec<u32>, Vec<u32>, Vec<bool>, Vec<f64>);
 
 impl Pairs {
     fn with_capacity(n: usize) -> Self {
-        let v = || Vec::with_capacity(n);
-        Pairs(v(), v(), Vec::with_capacity(n), Vec::with_capacity(n))
+        Pairs(
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+            Vec::with_capacity(n),
+        )
     }
 }
 
