@@ -1213,8 +1213,9 @@ fn contact_chunk_body<const MEASURE: bool, const ROTATION: bool, const DAMPED: b
         // With AVX2 four pairs at a time, with AVX-512 eight, the same operations
         // in each lane; the scalar loop does the rest of the tile.
         // With eight lanes the kernel also does the law of the tile's intact
-        // bonds and open pairs, on the steps that neither measure the forces nor
-        // damp the contacts (the law's other cases are pass 2's).
+        // bonds, open pairs and unbonded pairs in contact, on the steps that
+        // neither measure the forces nor damp the contacts (the bonds that break
+        // are pass 2's).
         let vector_law = (!MEASURE && !DAMPED).then(|| (law, dt, &mut xi[t0..t1]));
         let (done, touch, ratio) = vector_geometry(
             lanes,
@@ -1385,7 +1386,8 @@ fn vector_lanes_available() -> usize {
 /// widest): how many it did, whether an unbonded pair touches, and the largest
 /// overlap ratio of the pairs whose law it did too. With eight lanes and `law`
 /// (the law, the time step and the tile's springs) it also applies the law to
-/// the intact bonds and the open pairs, and marks them `ready`.
+/// the intact bonds, the open pairs and the unbonded pairs in contact, and
+/// marks them `ready`.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn vector_geometry(

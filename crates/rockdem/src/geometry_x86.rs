@@ -1,6 +1,7 @@
 //! The geometry pass of the contact law four pairs at a time with AVX2
 //! ([`geometry`]), eight at a time with AVX-512 ([`geometry8`]), which on most
-//! steps also applies the law to the intact bonds and the open pairs.
+//! steps also applies the law to the intact bonds, the open pairs and the
+//! unbonded pairs in contact.
 //!
 //! Each lane does exactly the scalar pass's operations in the scalar pass's
 //! order (IEEE additions, multiplications, divisions and square roots, no fused
@@ -324,6 +325,7 @@ pub(crate) unsafe fn geometry8(
         _mm512_set1_pd(c.kn_tension),
         _mm512_set1_pd(-c.kt),
     );
+    let (kt, mu) = (_mm512_set1_pd(c.kt), _mm512_set1_pd(c.mu));
     let magnitude = _mm512_set1_epi64(i64::MAX);
     let fzero = _mm512_setzero_pd();
     let mut max_ratio = fzero;
@@ -412,12 +414,17 @@ pub(crate) unsafe fn geometry8(
             _mm512_storeu_pd(out.li.as_mut_ptr().add(t), li);
             _mm512_storeu_pd(out.lj.as_mut_ptr().add(t), lj);
         }
-        // The law of the group's intact bonds and open pairs, as the scalar law
-        // does it (`contact::pair_force`): the spring slips by dt v_t; a bond
-        // holds unless delta < -d_crit or |xi| >= d_crit; its force is k delta
-        // normal (k by the sign of delta) and -k_t xi tangential. An open pair
-        // has no force and its spring is reset. The rest (breaking bonds,
-        // unbonded pairs in contact) are left to the scalar law.
+        // The law of the group's intact bonds, open pairs and unbonded pairs in
+        // contact, as the scalar law does it (`contact::pair_force`): the spring
+        // slips by dt v_t; a bond holds unless delta < -d_crit or |xi| >= d_crit;
+        // its force is k delta normal (k by the sign of delta) and -k_t xi
+        // tangential. An open pair has no force and its spring is reset. An
+        // unbonded pair that overlaps (delta > 0) pushes with k_n delta and
+        // rubs with -k_t xi up to mu k_n delta; beyond that it slides, with the
+        // limit's magnitude and -k_t xi's sign, and its spring is set to what
+        // the limit holds. The rest (breaking bonds, and unbonded pairs whose
+        // squared distance is below the contact's but whose overlap rounds to
+        // zero or less) are left to the scalar law.
         let mut ready = 0u8;
         if law.is_some() {
             let bond = !unbonded;
@@ -429,26 +436,46 @@ pub(crate) unsafe fn geometry8(
             let shear = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(abs, dcrit);
             let intact = bond & !tensile & !shear;
             let pressed = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(delta, fzero);
+            // unbonded, not open (d^2 < (a_i + a_j)^2) and overlapping: Coulomb
+            let rubbing = unbonded & !open & pressed;
+            // k is k_n in compression, so the repulsion's k_n delta too
             let k = _mm512_mask_blend_pd(pressed, knt, knc);
             let f_n = _mm512_mul_pd(k, delta);
-            let f_t = _mm512_mul_pd(neg_kt, slipped);
+            let f0 = _mm512_mul_pd(neg_kt, slipped);
+            // the Coulomb limit mu f_n and -k_t xi's lanes beyond it
+            let limit = _mm512_mul_pd(mu, f_n);
+            let f0_abs = _mm512_castsi512_pd(_mm512_and_si512(_mm512_castpd_si512(f0), magnitude));
+            let slides = rubbing & !_mm512_cmp_pd_mask::<_CMP_LE_OQ>(f0_abs, limit);
+            let (mut f_t, mut xi1) = (f0, slipped);
+            if slides != 0 {
+                // limit.copysign(f0): the limit's magnitude, f0's sign
+                let capped = _mm512_castsi512_pd(_mm512_or_si512(
+                    _mm512_and_si512(_mm512_castpd_si512(limit), magnitude),
+                    _mm512_and_si512(_mm512_castpd_si512(f0), sign),
+                ));
+                let neg_capped =
+                    _mm512_castsi512_pd(_mm512_xor_si512(_mm512_castpd_si512(capped), sign));
+                f_t = _mm512_mask_blend_pd(slides, f0, capped);
+                xi1 = _mm512_mask_div_pd(slipped, slides, neg_capped, kt);
+            }
             let f_x = _mm512_add_pd(_mm512_mul_pd(f_n, nx), _mm512_mul_pd(f_t, tx));
             let f_y = _mm512_add_pd(_mm512_mul_pd(f_n, ny), _mm512_mul_pd(f_t, nx));
-            ready = intact | open;
+            let loaded = intact | rubbing;
+            ready = loaded | open;
             // open pairs: +0 force and spring (adding +0 changes no sum)
-            _mm512_mask_storeu_pd(spring.add(t), ready, _mm512_maskz_mov_pd(intact, slipped));
+            _mm512_mask_storeu_pd(spring.add(t), ready, _mm512_maskz_mov_pd(loaded, xi1));
             // the forces as (x, y) pairs
             crate::motion_x86::store_xy_pairs(
                 out.force.as_mut_ptr().add(t).cast::<f64>(),
-                _mm512_maskz_mov_pd(intact, f_x),
-                _mm512_maskz_mov_pd(intact, f_y),
+                _mm512_maskz_mov_pd(loaded, f_x),
+                _mm512_maskz_mov_pd(loaded, f_y),
             );
             if rotation {
-                _mm512_storeu_pd(out.ft.as_mut_ptr().add(t), _mm512_maskz_mov_pd(intact, f_t));
+                _mm512_storeu_pd(out.ft.as_mut_ptr().add(t), _mm512_maskz_mov_pd(loaded, f_t));
             }
             // the largest overlap over the smaller radius, of the pairs in compression
             let ratio = _mm512_div_pd(delta, a_min);
-            max_ratio = _mm512_mask_max_pd(max_ratio, intact & pressed, ratio, max_ratio);
+            max_ratio = _mm512_mask_max_pd(max_ratio, loaded & pressed, ratio, max_ratio);
         }
         store_open(out.ready, t, ready, 8);
         // The geometry for the scalar law, which reads it for the pairs not ready

@@ -336,6 +336,69 @@ fn a_platen_far_too_fast_is_caught_the_step_after_the_overlap_passes_half_a_radi
     );
 }
 
+/// A row of sixteen touching unit discs, bonded or not, the first shot into the
+/// second at 1000 m/s and sideways at 100 m/s (the pair rubs, and sticks or
+/// slides): their overlap passes half a radius within a few steps of the first
+/// contact. The fault must come the step after it does, at the same step, with
+/// the same overlap and from the same state, whether the steps go one `step` at a
+/// time (each a measured step, the scalar law's) or in one `run`, whose steps but
+/// the last apply the law of the bonds and of the unbonded pairs in contact in
+/// the vector kernel where the CPU has one (the first eight pairs of the table
+/// are one of its groups).
+#[test]
+fn a_disc_shot_into_its_neighbour_is_caught_in_a_run_as_in_single_steps() {
+    for bonded in [true, false] {
+        let make = || {
+            let discs: Vec<Disc> = (0..16)
+                .map(|q| Disc {
+                    x: 2.0 * q as f64,
+                    y: 0.0,
+                    r: 1.0,
+                })
+                .collect();
+            let mut config = pair_config(1e-4);
+            config.law.mu = 0.3;
+            let mut e = Engine::new(Particles::from_discs(&discs, RHO, 1.0), config);
+            if bonded {
+                assert_eq!(e.bond_all(), 15);
+            }
+            e.particles.vx[0] = 1000.0;
+            e.particles.vy[0] = 100.0;
+            e
+        };
+        let mut stepped = make();
+        let mut first_bad = None;
+        for _ in 0..200 {
+            stepped.step();
+            if stepped.fault.is_some() {
+                break;
+            }
+            if first_bad.is_none() && overlap_now(&stepped) > MAX_OVERLAP_RATIO {
+                first_bad = Some(stepped.step);
+            }
+        }
+        let bad = first_bad.expect("the overlap passed half a radius");
+        let (f, _) = diagnose(&stepped);
+        assert_eq!(f.step, bad + 1, "bonded {bonded}");
+        let mut run = make();
+        run.run(200);
+        let (g, msg) = diagnose(&run);
+        assert_eq!(g.step, f.step, "bonded {bonded}: {msg}");
+        match (f.kind, g.kind) {
+            (FaultKind::Overlap(a), FaultKind::Overlap(b)) => {
+                assert!(a > MAX_OVERLAP_RATIO);
+                assert_eq!(a.to_bits(), b.to_bits(), "bonded {bonded}: {a} against {b}");
+            }
+            other => panic!("expected two overlaps, got {other:?}"),
+        }
+        let (a, b) = (&stepped.particles, &run.particles);
+        for (u, v) in [(&a.x, &b.x), (&a.y, &b.y), (&a.vx, &b.vx), (&a.vy, &b.vy)] {
+            assert!(u.iter().zip(v).all(|(p, q)| p.to_bits() == q.to_bits()));
+        }
+        assert_eq!(stepped.contacts.bonded, run.contacts.bonded);
+    }
+}
+
 #[test]
 fn a_nan_or_an_infinity_in_the_state_is_caught_at_the_next_step() {
     type Poison = fn(&mut Engine);
