@@ -1384,7 +1384,9 @@ fn vector_lanes_available() -> usize {
 
 /// The geometry of the tile's first pairs, `lanes` at a time (at most the CPU's
 /// widest): how many it did, whether an unbonded pair touches, and the largest
-/// overlap ratio of the pairs whose law it did too. With eight lanes and `law`
+/// overlap ratio of the pairs whose law it did too where it passes the overlap
+/// fault's limit (the fault is its one reader on those steps, which are never
+/// a run's last, measured one). With eight lanes and `law`
 /// (the law, the time step and the tile's springs) it also applies the law to
 /// the intact bonds, the open pairs and the unbonded pairs in contact, and
 /// marks them `ready`.
@@ -1485,7 +1487,7 @@ pub(crate) const KINETIC_LANES: usize = 8;
 const TILE: usize = 128;
 
 /// 1 - 2^-50: a factor that puts a rounded product safely below the exact one.
-const BELOW_ONE: f64 = 1.0 - 1.0 / (1u64 << 50) as f64;
+pub(crate) const BELOW_ONE: f64 = 1.0 - 1.0 / (1u64 << 50) as f64;
 
 /// The geometry of one tile of pairs, between the contact pass's two loops.
 struct Geometry {

@@ -14,6 +14,7 @@
 use std::arch::x86_64::*;
 
 use crate::contact::Law;
+use crate::engine::{BELOW_ONE, MAX_OVERLAP_RATIO};
 use crate::shared::SharedF64;
 
 /// The particle arrays the pass reads, all of one length `len`.
@@ -61,7 +62,8 @@ pub(crate) struct LawLanes<'a> {
 
 /// What a kernel did: how many of the tile's pairs (whole groups), whether an
 /// unbonded pair of them touches, and the largest overlap ratio `delta / a_min`
-/// of the pairs whose law it did (0 if none).
+/// of the pairs whose law it did, where it passes the overlap fault's limit
+/// [`MAX_OVERLAP_RATIO`] (else 0: on those steps the fault alone reads it).
 pub(crate) struct Done {
     pub pairs: usize,
     pub touched: bool,
@@ -326,6 +328,7 @@ pub(crate) unsafe fn geometry8(
         _mm512_set1_pd(-c.kt),
     );
     let (kt, mu) = (_mm512_set1_pd(c.kt), _mm512_set1_pd(c.mu));
+    let below_limit = _mm512_set1_pd(MAX_OVERLAP_RATIO * BELOW_ONE);
     let magnitude = _mm512_set1_epi64(i64::MAX);
     let fzero = _mm512_setzero_pd();
     let mut max_ratio = fzero;
@@ -473,9 +476,20 @@ pub(crate) unsafe fn geometry8(
             if rotation {
                 _mm512_storeu_pd(out.ft.as_mut_ptr().add(t), _mm512_maskz_mov_pd(loaded, f_t));
             }
-            // the largest overlap over the smaller radius, of the pairs in compression
-            let ratio = _mm512_div_pd(delta, a_min);
-            max_ratio = _mm512_mask_max_pd(max_ratio, loaded & pressed, ratio, max_ratio);
+            // The largest overlap over the smaller radius, of the pairs in
+            // compression that may pass the overlap fault's limit: on the steps
+            // whose law the kernel does the fault is the ratio's one reader (a
+            // run's last step, whose figures are read, is measured, and the
+            // scalar law forms the ratio whole there). fl(delta / a) > L needs
+            // delta > L a > fl(fl(L (1 - 2^-50)) a) (the scalar law's rule), so no
+            // pair that passes the limit is skipped, and the rest do not divide.
+            let may_pass = loaded
+                & pressed
+                & _mm512_cmp_pd_mask::<_CMP_GT_OQ>(delta, _mm512_mul_pd(below_limit, a_min));
+            if may_pass != 0 {
+                let ratio = _mm512_div_pd(delta, a_min);
+                max_ratio = _mm512_mask_max_pd(max_ratio, may_pass, ratio, max_ratio);
+            }
         }
         store_open(out.ready, t, ready, 8);
         // The geometry for the scalar law, which reads it for the pairs not ready
