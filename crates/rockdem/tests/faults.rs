@@ -306,6 +306,34 @@ fn overlap_now(e: &Engine) -> f64 {
     worst
 }
 
+/// `n` discs of radius 1 in a row along x, `spacing` apart from x = 0, at height `y`.
+fn row_of_unit_discs(n: usize, spacing: f64, y: f64) -> Vec<Disc> {
+    (0..n)
+        .map(|q| Disc {
+            x: spacing * q as f64,
+            y,
+            r: 1.0,
+        })
+        .collect()
+}
+
+/// Steps `e` one (measured) step at a time, at most `max` steps, until it
+/// records a fault; returns the first step after which the overlap computed
+/// from the positions ([`overlap_now`]) had passed half a radius.
+fn step_until_fault(e: &mut Engine, max: usize) -> u64 {
+    let mut first_bad = None;
+    for _ in 0..max {
+        e.step();
+        if e.fault.is_some() {
+            break;
+        }
+        if first_bad.is_none() && overlap_now(e) > MAX_OVERLAP_RATIO {
+            first_bad = Some(e.step);
+        }
+    }
+    first_bad.expect("the overlap passed half a radius")
+}
+
 #[test]
 fn a_platen_far_too_fast_is_caught_the_step_after_the_overlap_passes_half_a_radius() {
     let (mut e, _) = shaken_lattice(DampingModel::Local, 0.7, 0.2);
@@ -314,17 +342,7 @@ fn a_platen_far_too_fast_is_caught_the_step_after_the_overlap_passes_half_a_radi
     e.set_wall(WallId::Top, top);
     // a disc struck at v compresses by v sqrt(m / k_w) = 76 % of its radius
     e.wall_mut(WallId::Top).normal_velocity = 3000.0;
-    let mut first_bad = None;
-    for _ in 0..1000 {
-        e.step();
-        if e.fault.is_some() {
-            break;
-        }
-        if first_bad.is_none() && overlap_now(&e) > MAX_OVERLAP_RATIO {
-            first_bad = Some(e.step);
-        }
-    }
-    let bad = first_bad.expect("the overlap passed half a radius");
+    let bad = step_until_fault(&mut e, 1000);
     let (f, msg) = diagnose(&e);
     // the state after step `bad` is seen by the next step's force pass
     assert_eq!(f.step, bad + 1, "{msg}");
@@ -349,13 +367,7 @@ fn a_platen_far_too_fast_is_caught_the_step_after_the_overlap_passes_half_a_radi
 fn a_disc_shot_into_its_neighbour_is_caught_in_a_run_as_in_single_steps() {
     for bonded in [true, false] {
         let make = || {
-            let discs: Vec<Disc> = (0..16)
-                .map(|q| Disc {
-                    x: 2.0 * q as f64,
-                    y: 0.0,
-                    r: 1.0,
-                })
-                .collect();
+            let discs = row_of_unit_discs(16, 2.0, 0.0);
             let mut config = pair_config(1e-4);
             config.law.mu = 0.3;
             let mut e = Engine::new(Particles::from_discs(&discs, RHO, 1.0), config);
@@ -367,17 +379,7 @@ fn a_disc_shot_into_its_neighbour_is_caught_in_a_run_as_in_single_steps() {
             e
         };
         let mut stepped = make();
-        let mut first_bad = None;
-        for _ in 0..200 {
-            stepped.step();
-            if stepped.fault.is_some() {
-                break;
-            }
-            if first_bad.is_none() && overlap_now(&stepped) > MAX_OVERLAP_RATIO {
-                first_bad = Some(stepped.step);
-            }
-        }
-        let bad = first_bad.expect("the overlap passed half a radius");
+        let bad = step_until_fault(&mut stepped, 200);
         let (f, _) = diagnose(&stepped);
         assert_eq!(f.step, bad + 1, "bonded {bonded}");
         let mut run = make();
@@ -438,13 +440,7 @@ fn a_nan_or_an_infinity_in_the_state_is_caught_at_the_next_step() {
 #[test]
 fn free_fall_and_a_slow_platen_start_raise_no_alarm() {
     // discs falling from rest: kinetic energy ~ n^2 for thousands of steps
-    let discs: Vec<Disc> = (0..20)
-        .map(|i| Disc {
-            x: 3.0 * i as f64,
-            y: 100.0,
-            r: 1.0,
-        })
-        .collect();
+    let discs = row_of_unit_discs(20, 3.0, 100.0);
     let mut cfg = pair_config(1e-3);
     cfg.g = 9.81;
     let mut e = Engine::new(Particles::from_discs(&discs, RHO, 1.0), cfg);
