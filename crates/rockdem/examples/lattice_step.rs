@@ -31,16 +31,16 @@ fn main() {
     let e = &mut s.engine;
     e.wall_mut(WallId::Top).normal_velocity = p.loading.platen_velocity;
     let n = e.particles.len() as f64;
+    let pools: Vec<_> = threads
+        .iter()
+        .map(|&t| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(t)
+                .build()
+                .expect("threads")
+        })
+        .collect();
     if steps == 0 {
-        let pools: Vec<_> = threads
-            .iter()
-            .map(|&t| {
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(t)
-                    .build()
-                    .expect("threads")
-            })
-            .collect();
         let mut ms = vec![Vec::new(); threads.len()];
         for _ in 0..8 {
             for (k, pool) in pools.iter().enumerate() {
@@ -58,11 +58,7 @@ fn main() {
         }
         return;
     }
-    for t in threads {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build()
-            .expect("threads");
+    for (t, pool) in threads.into_iter().zip(&pools) {
         pool.install(|| {
             e.run(steps / 4);
             for _ in 0..3 {

@@ -71,6 +71,16 @@ impl Contacts {
         self.i.is_empty()
     }
 
+    /// The first pair whose i is `d` or more (the table is sorted by i).
+    fn first_pair_from(&self, d: usize) -> usize {
+        self.i.partition_point(|&i| (i as usize) < d)
+    }
+
+    /// The pairs whose i lies in `discs`: a run, the table being sorted by i.
+    fn pairs_of(&self, discs: &Range<usize>) -> Range<usize> {
+        self.first_pair_from(discs.start)..self.first_pair_from(discs.end)
+    }
+
     /// Empties the table, keeping its buffers.
     pub fn clear(&mut self) {
         self.i.clear();
@@ -226,7 +236,7 @@ impl NeighborSearch {
                 if j != f && dx * dx + dy * dy < reach * reach {
                     let (a, b) = (f.min(j) as u32, f.max(j) as u32);
                     // the table is sorted by (i, j): the run of i = a, then j = b in it
-                    let run = c.i.partition_point(|&x| x < a)..c.i.partition_point(|&x| x <= a);
+                    let run = c.pairs_of(&(a as usize..a as usize + 1));
                     if c.j[run].binary_search(&b).is_err() {
                         new_pairs.push((a, b));
                     }
@@ -345,7 +355,7 @@ impl NeighborSearch {
         let ranges: Vec<Range<usize>> = (0..n.div_ceil(len))
             .map(|k| k * len..((k + 1) * len).min(n))
             .collect();
-        let olds: Vec<Range<usize>> = ranges.iter().map(|d| old_pairs(c, d)).collect();
+        let olds: Vec<Range<usize>> = ranges.iter().map(|d| c.pairs_of(d)).collect();
         let room_for = |o: &Range<usize>| o.len() + o.len() / 16 + 16;
         let rooms: Vec<usize> = olds
             .iter()
@@ -457,13 +467,6 @@ impl NeighborSearch {
 /// Segments of a parallel rebuild: about this many, of at least [`MIN_BLOCK`]
 /// discs (the table does not depend on it).
 const REBUILD_SEGMENTS: usize = 64;
-
-/// The pairs of the old table whose i lies in `discs`: a run, the table being
-/// sorted by `(i, j)`.
-fn old_pairs(c: &Contacts, discs: &Range<usize>) -> Range<usize> {
-    let first = |d: usize| c.i.partition_point(|&i| (i as usize) < d);
-    first(discs.start)..first(discs.end)
-}
 
 /// One segment of a rebuild: the pairs whose i lies in `discs`, found from the
 /// cell grid, given the state of the same pair in the old table and written into
@@ -753,9 +756,8 @@ pub fn build_blocks(n: usize, c: &mut Contacts) {
     let len = block_len(n);
     let blocks = n.div_ceil(len);
     // the table is sorted by i, so each block's pairs are one run (checked below)
-    let first = |d: usize| c.i.partition_point(|&i| (i as usize) < d) as u32;
     let block_pairs: Vec<u32> = (0..blocks)
-        .map(|b| first(b * len))
+        .map(|b| c.first_pair_from(b * len) as u32)
         .chain([c.len() as u32])
         .collect();
     // pair k is in order: i < j < n, and after the pair before it
