@@ -157,7 +157,11 @@ impl StudySpec {
     /// slows down at every burst of breaks, so the shorter wait past the peak
     /// finds the same peak in all 399 runs of the study that finish; at 0.01 %
     /// four of them would stop on the drop of the loading's first points
-    /// (docs/paper-study.md).
+    /// (docs/paper-study.md). Where sliding carries the load its mean UCS is
+    /// biased: over forty realizations, 3.2 % above a loading with the servo's
+    /// targets and speeds divided by four at k_t = 0.1 k_n, d_crit = 0.01 a_max,
+    /// mu = 0.5, and 2.1 % at k_t = k_n (docs/paper-study.md, "Forty
+    /// realizations").
     pub fn paper_loading() -> crate::params::LoadingParams {
         crate::params::LoadingParams {
             platen_velocity: 4.0,
@@ -388,6 +392,56 @@ mod tests {
         keys.dedup();
         assert_eq!(keys.len(), 5);
         assert_ne!(cases[0].params.sample.seed, cases[1].params.sample.seed);
+    }
+
+    /// The study files of docs/paper-study.md's forty-realization check: the
+    /// paper preset, and three loadings that differ from it only as the page
+    /// says. A change of the preset fails here until the check is run again.
+    #[test]
+    fn the_forty_realization_check_ran_the_paper_preset() {
+        let paper = StudySpec::paper();
+        let l = &paper.base.loading;
+        let (top, imbalance, force_ratio) =
+            (l.platen_velocity, l.servo_imbalance, l.servo_force_ratio);
+        // (file, top speed, imbalance target, force ratio target); the
+        // divisions by powers of two are exact, as the files' decimals are
+        let docs = [
+            (
+                include_str!("../../../docs/paper-study/forty-preset.toml"),
+                (top, imbalance, force_ratio),
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-speeds4.toml"),
+                (top / 4.0, imbalance, force_ratio),
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-rate4.toml"),
+                (top / 4.0, imbalance / 4.0, force_ratio / 4.0),
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-half.toml"),
+                (top, imbalance / 2.0, force_ratio / 2.0),
+            ),
+        ];
+        for (k, (text, loading)) in docs.into_iter().enumerate() {
+            let s = StudySpec::from_toml(text).unwrap();
+            assert_eq!(s.realizations, 40);
+            let l = &s.base.loading;
+            assert_eq!(
+                (l.platen_velocity, l.servo_imbalance, l.servo_force_ratio),
+                loading,
+                "file {k}"
+            );
+            let mut base = s.base.clone();
+            base.loading.platen_velocity = top;
+            base.loading.servo_imbalance = imbalance;
+            base.loading.servo_force_ratio = force_ratio;
+            assert_eq!(
+                base, paper.base,
+                "file {k}: the base is not the paper preset's"
+            );
+            assert_eq!(s.vary[1].1, vec![toml::Value::Float(0.01)]);
+        }
     }
 
     #[test]
