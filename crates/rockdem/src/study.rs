@@ -401,34 +401,76 @@ mod tests {
     fn the_forty_realization_check_ran_the_paper_preset() {
         let paper = StudySpec::paper();
         let l = &paper.base.loading;
-        let (top, imbalance, force_ratio) =
-            (l.platen_velocity, l.servo_imbalance, l.servo_force_ratio);
-        // (file, top speed, imbalance target, force ratio target); the
-        // divisions by powers of two are exact, as the files' decimals are
+        let (top, imbalance, force_ratio, range) = (
+            l.platen_velocity,
+            l.servo_imbalance,
+            l.servo_force_ratio,
+            l.servo_range,
+        );
+        // (file, (top speed, imbalance target, force ratio target, servo
+        // range), d_crit / a_max of its grid, realizations); the divisions by
+        // powers of two are exact, as the files' decimals are
         let docs = [
             (
                 include_str!("../../../docs/paper-study/forty-preset.toml"),
-                (top, imbalance, force_ratio),
+                (top, imbalance, force_ratio, range),
+                0.01,
+                40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-speeds4.toml"),
-                (top / 4.0, imbalance, force_ratio),
+                (top / 4.0, imbalance, force_ratio, range),
+                0.01,
+                40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-rate4.toml"),
-                (top / 4.0, imbalance / 4.0, force_ratio / 4.0),
+                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range),
+                0.01,
+                40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-half.toml"),
-                (top, imbalance / 2.0, force_ratio / 2.0),
+                (top, imbalance / 2.0, force_ratio / 2.0, range),
+                0.01,
+                40,
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-floor.toml"),
+                (top, imbalance, force_ratio, range * 4.0),
+                0.01,
+                40,
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-rate8.toml"),
+                (top / 4.0, imbalance / 8.0, force_ratio / 8.0, range * 4.0),
+                0.01,
+                40,
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-preset-07.toml"),
+                (top, imbalance, force_ratio, range),
+                0.07,
+                40,
+            ),
+            (
+                include_str!("../../../docs/paper-study/twenty-rate4-07.toml"),
+                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range),
+                0.07,
+                20,
             ),
         ];
-        for (k, (text, loading)) in docs.into_iter().enumerate() {
+        for (k, (text, loading, dcrit, realizations)) in docs.into_iter().enumerate() {
             let s = StudySpec::from_toml(text).unwrap();
-            assert_eq!(s.realizations, 40);
+            assert_eq!(s.realizations, realizations, "file {k}");
             let l = &s.base.loading;
             assert_eq!(
-                (l.platen_velocity, l.servo_imbalance, l.servo_force_ratio),
+                (
+                    l.platen_velocity,
+                    l.servo_imbalance,
+                    l.servo_force_ratio,
+                    l.servo_range
+                ),
                 loading,
                 "file {k}"
             );
@@ -436,11 +478,12 @@ mod tests {
             base.loading.platen_velocity = top;
             base.loading.servo_imbalance = imbalance;
             base.loading.servo_force_ratio = force_ratio;
+            base.loading.servo_range = range;
             assert_eq!(
                 base, paper.base,
                 "file {k}: the base is not the paper preset's"
             );
-            assert_eq!(s.vary[1].1, vec![toml::Value::Float(0.01)]);
+            assert_eq!(s.vary[1].1, vec![toml::Value::Float(dcrit)], "file {k}");
         }
     }
 
