@@ -32,8 +32,10 @@ pub struct StudySpec {
 
 /// The time step factor of the paper study: 0.3 instead of the default 0.2, two
 /// thirds of the stable bound with local damping (0.443), for 1.4x fewer steps.
-/// With it the preset stays within 2 % of slow constant-speed references on E
-/// and 2.7 % on UCS at every corner of the grid (docs/paper-study.md).
+/// With it the first preset (servo targets twice the present ones) stayed
+/// within 2 % of slow constant-speed references on E and 2.7 % on UCS at
+/// every corner of the grid, on one packing (docs/paper-study.md); the
+/// present preset's check at every corner is made with this factor.
 pub const PAPER_DT_FACTOR: f64 = 0.3;
 
 /// One run of a study.
@@ -149,24 +151,25 @@ impl StudySpec {
     }
 
     /// The loading of the paper study: a servo-controlled platen between 0.125 and
-    /// 4 m/s that keeps the platen imbalance near 8 % and the force ratio near
-    /// 3e-3, and a stop judged 0.02 % strain past the peak instead of 0.2 %.
+    /// 4 m/s that keeps the platen imbalance near 4 % and the force ratio near
+    /// 1.5e-3, and a stop judged 0.02 % strain past the peak instead of 0.2 %.
     /// At constant speed no single velocity serves the whole grid: 0.5 m/s (the
     /// `ucs` default) is 14 % too strong at k_t = 0.1 k_n, d_crit = 0.01 a_max,
     /// while the long bonds need 370 000 steps to reach 5 % strain. The servo
     /// slows down at every burst of breaks, so the shorter wait past the peak
-    /// finds the same peak in all 399 runs of the study that finish; at 0.01 %
-    /// four of them would stop on the drop of the loading's first points
-    /// (docs/paper-study.md). Where sliding carries the load its mean UCS is
-    /// biased: over forty realizations, 3.2 % above a loading with the servo's
-    /// targets and speeds divided by four at k_t = 0.1 k_n, d_crit = 0.01 a_max,
-    /// mu = 0.5, and 2.1 % at k_t = k_n (docs/paper-study.md, "Forty
-    /// realizations").
+    /// finds the same peak as a wait of 0.05 % in every run of the study that
+    /// finishes (docs/paper-study.md).
+    /// The targets are half those of the first preset (8 % and 3e-3), whose
+    /// mean UCS at mu = 0.5 lay 3.5 % above the quasi-static strength. Halved,
+    /// the mean E and UCS over forty realizations at every corner of the grid
+    /// are within 2 % of the same servo with its targets and top speed divided
+    /// by four and its floor by sixteen, for 1.4-1.7 times the first preset's
+    /// steps (docs/paper-study.md, "The halved targets at every corner").
     pub fn paper_loading() -> crate::params::LoadingParams {
         crate::params::LoadingParams {
             platen_velocity: 4.0,
-            servo_imbalance: 0.08,
-            servo_force_ratio: 3e-3,
+            servo_imbalance: 0.04,
+            servo_force_ratio: 1.5e-3,
             servo_range: 32.0,
             stop_min_strain_past_peak: 2e-4,
             ..Default::default()
@@ -394,9 +397,11 @@ mod tests {
         assert_ne!(cases[0].params.sample.seed, cases[1].params.sample.seed);
     }
 
-    /// The study files of docs/paper-study.md's forty-realization check: the
-    /// paper preset, and three loadings that differ from it only as the page
-    /// says. A change of the preset fails here until the check is run again.
+    /// The study files of docs/paper-study.md's forty-realization checks: the
+    /// paper preset (`forty-half*.toml`, named when its targets were half the
+    /// first preset's), the first preset, and loadings that differ from the
+    /// preset only as the page says. A change of the preset fails here until
+    /// the checks are run again.
     #[test]
     fn the_forty_realization_check_ran_the_paper_preset() {
         let paper = StudySpec::paper();
@@ -407,57 +412,77 @@ mod tests {
             l.servo_force_ratio,
             l.servo_range,
         );
+        // the first preset: the targets twice the present ones
+        let (imbalance_1, force_ratio_1) = (2.0 * imbalance, 2.0 * force_ratio);
         // (file, (top speed, imbalance target, force ratio target, servo
         // range), d_crit / a_max of its grid, realizations); the divisions by
         // powers of two are exact, as the files' decimals are
         let docs = [
             (
-                include_str!("../../../docs/paper-study/forty-preset.toml"),
+                include_str!("../../../docs/paper-study/forty-half.toml"),
                 (top, imbalance, force_ratio, range),
                 0.01,
                 40,
             ),
             (
-                include_str!("../../../docs/paper-study/forty-speeds4.toml"),
-                (top / 4.0, imbalance, force_ratio, range),
-                0.01,
-                40,
-            ),
-            (
-                include_str!("../../../docs/paper-study/forty-rate4.toml"),
-                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range),
-                0.01,
-                40,
-            ),
-            (
-                include_str!("../../../docs/paper-study/forty-half.toml"),
-                (top, imbalance / 2.0, force_ratio / 2.0, range),
-                0.01,
-                40,
-            ),
-            (
-                include_str!("../../../docs/paper-study/forty-floor.toml"),
-                (top, imbalance, force_ratio, range * 4.0),
-                0.01,
+                include_str!("../../../docs/paper-study/forty-half-07.toml"),
+                (top, imbalance, force_ratio, range),
+                0.07,
                 40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-rate8.toml"),
-                (top / 4.0, imbalance / 8.0, force_ratio / 8.0, range * 4.0),
+                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range * 4.0),
+                0.01,
+                40,
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-rate8-k1.toml"),
+                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range * 4.0),
+                0.01,
+                40,
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-rate8-mu0.toml"),
+                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range * 4.0),
+                0.01,
+                40,
+            ),
+            (
+                include_str!("../../../docs/paper-study/twenty-rate8-07.toml"),
+                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range * 4.0),
+                0.07,
+                20,
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-preset.toml"),
+                (top, imbalance_1, force_ratio_1, range),
                 0.01,
                 40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-preset-07.toml"),
-                (top, imbalance, force_ratio, range),
+                (top, imbalance_1, force_ratio_1, range),
                 0.07,
                 40,
             ),
             (
-                include_str!("../../../docs/paper-study/twenty-rate4-07.toml"),
-                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range),
-                0.07,
-                20,
+                include_str!("../../../docs/paper-study/forty-speeds4.toml"),
+                (top / 4.0, imbalance_1, force_ratio_1, range),
+                0.01,
+                40,
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-rate4.toml"),
+                (top / 4.0, imbalance_1 / 4.0, force_ratio_1 / 4.0, range),
+                0.01,
+                40,
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-floor.toml"),
+                (top, imbalance_1, force_ratio_1, range * 4.0),
+                0.01,
+                40,
             ),
         ];
         for (k, (text, loading, dcrit, realizations)) in docs.into_iter().enumerate() {
