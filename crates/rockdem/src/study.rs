@@ -412,57 +412,62 @@ mod tests {
             l.servo_force_ratio,
             l.servo_range,
         );
+        // the loadings, (top speed, imbalance target, force ratio target,
+        // servo range); the divisions by powers of two are exact, as the
+        // files' decimals are
+        let preset = (top, imbalance, force_ratio, range);
+        // four times slower: the targets and top speed / 4, the floor / 16
+        let slower = (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range * 4.0);
         // the first preset: the targets twice the present ones
         let (imbalance_1, force_ratio_1) = (2.0 * imbalance, 2.0 * force_ratio);
-        // (file, (top speed, imbalance target, force ratio target, servo
-        // range), d_crit / a_max of its grid, realizations); the divisions by
-        // powers of two are exact, as the files' decimals are
+        let first = (top, imbalance_1, force_ratio_1, range);
+        // (file, loading, d_crit / a_max of its grid, realizations)
         let docs = [
             (
                 include_str!("../../../docs/paper-study/forty-half.toml"),
-                (top, imbalance, force_ratio, range),
+                preset,
                 0.01,
                 40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-half-07.toml"),
-                (top, imbalance, force_ratio, range),
+                preset,
                 0.07,
                 40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-rate8.toml"),
-                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range * 4.0),
+                slower,
                 0.01,
                 40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-rate8-k1.toml"),
-                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range * 4.0),
+                slower,
                 0.01,
                 40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-rate8-mu0.toml"),
-                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range * 4.0),
+                slower,
                 0.01,
                 40,
             ),
             (
                 include_str!("../../../docs/paper-study/twenty-rate8-07.toml"),
-                (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range * 4.0),
+                slower,
                 0.07,
                 20,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-preset.toml"),
-                (top, imbalance_1, force_ratio_1, range),
+                first,
                 0.01,
                 40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-preset-07.toml"),
-                (top, imbalance_1, force_ratio_1, range),
+                first,
                 0.07,
                 40,
             ),
