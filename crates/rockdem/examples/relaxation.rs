@@ -15,6 +15,15 @@ use rockdem::run::Silent;
 use rockdem::stress::average_stress;
 use rockdem::walls::WallId;
 
+/// True for 1, 2, 5, 10, 20, 50, 100, ...
+fn one_two_five(k: u64) -> bool {
+    if k == 0 {
+        return false;
+    }
+    let scale = 10u64.pow(k.ilog10());
+    k.is_multiple_of(scale) && matches!(k / scale, 1 | 2 | 5)
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let usage = "usage: relaxation STRESS_MPA SPEED_M_S HOLD_STEPS [section.key=value ...]";
@@ -42,10 +51,8 @@ fn main() {
         loading_steps += e.run(interval);
         breaks += e.take_breaks().len();
         let s = average_stress(&e).yy;
-        assert!(
-            e.fault.is_none() && loading_steps < 10_000_000,
-            "the level was not reached"
-        );
+        assert!(e.fault.is_none(), "the sample went unstable: {:?}", e.fault);
+        assert!(loading_steps < 10_000_000, "the level was not reached");
         if s >= level {
             let strain = (y_max - e.wall(WallId::Top).position()) / y_max;
             println!(
@@ -65,13 +72,7 @@ fn main() {
         breaks += e.take_breaks().len();
         last = average_stress(&e).yy;
         // log-spaced: 1, 2, 5, 10, 20, 50, ... record intervals, and the end
-        let k = held / interval;
-        let mantissa = k / 10u64.pow(k.max(1).ilog10());
-        if (held % interval == 0
-            && [1, 2, 5].contains(&mantissa)
-            && k == mantissa * 10u64.pow(k.max(1).ilog10()))
-            || held == hold
-        {
+        if (held.is_multiple_of(interval) && one_two_five(held / interval)) || held == hold {
             println!(
                 "held {held:>8} steps: stress {:.2} MPa, {breaks} bonds broken, force ratio {:.2e}",
                 last / 1e6,
