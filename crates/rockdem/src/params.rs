@@ -241,6 +241,11 @@ pub struct LoadingParams {
     /// The servo's speed stays between `platen_velocity / servo_range` and
     /// `platen_velocity`; it starts at the lower end.
     pub servo_range: f64,
+    /// 0: not used. Above 0: the servo also keeps the net force on the sample,
+    /// `|d(sum m v_y)/dt|` over the last step of a record interval (the force
+    /// that accelerates it), near this fraction of the load. Unlike the platen
+    /// imbalance it leaves out what the local damping carries.
+    pub servo_net_force: f64,
 }
 
 impl Default for LoadingParams {
@@ -255,6 +260,7 @@ impl Default for LoadingParams {
             servo_imbalance: 0.0,
             servo_force_ratio: 0.0,
             servo_range: 100.0,
+            servo_net_force: 0.0,
         }
     }
 }
@@ -491,6 +497,7 @@ pub const FIELDS: &[Field] = &[
     Field { path: "loading.smoothing_points", unit: "-", doc: "points of the trailing moving average the stop rule judges", range: Range::IntClosed(1, 10_000) },
     Field { path: "loading.servo_imbalance", unit: "-", doc: "0: constant platen speed; above 0: the speed (at most platen_velocity) is servo-controlled to keep |F_top - F_bottom + W| / F_top near this value", range: Range::Closed(0.0, 1.0) },
     Field { path: "loading.servo_force_ratio", unit: "-", doc: "0: not used; above 0: the servo also keeps the force ratio (mean unbalanced / mean contact force) near this value, the stricter measure setting the speed", range: Range::Closed(0.0, 1.0) },
+    Field { path: "loading.servo_net_force", unit: "-", doc: "0: not used; above 0: the servo also keeps the net force on the sample (the rate of change of its momentum, what accelerates it) near this fraction of the load, the stricter measure setting the speed", range: Range::Closed(0.0, 1.0) },
     Field { path: "loading.servo_range", unit: "-", doc: "the servo's speed stays between platen_velocity / servo_range (where it starts) and platen_velocity", range: Range::Closed(1.0, 1.0e6) },
     Field { path: "analysis.e_window_lo", unit: "-", doc: "E fit window: lower bound as a fraction of the peak stress increment", range: Range::Closed(0.0, 1.0) },
     Field { path: "analysis.e_window_hi", unit: "-", doc: "E fit window: upper bound as a fraction of the peak stress increment", range: Range::Closed(0.0, 1.0) },

@@ -90,6 +90,11 @@ impl Particles {
             .sum()
     }
 
+    /// Vertical momentum `sum m v_y`, kg m/s, from the half-step velocities.
+    pub fn momentum_y(&self) -> f64 {
+        self.mass.iter().zip(&self.vy).map(|(m, v)| m * v).sum()
+    }
+
     /// Total volume `sum pi a^2 t`, m^3.
     pub fn volume(&self, thickness: f64) -> f64 {
         self.radius

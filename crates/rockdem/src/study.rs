@@ -151,8 +151,9 @@ impl StudySpec {
     }
 
     /// The loading of the paper study: a servo-controlled platen between 0.125 and
-    /// 4 m/s that keeps the platen imbalance near 4 % and the force ratio near
-    /// 1.5e-3, and a stop judged 0.02 % strain past the peak instead of 0.2 %.
+    /// 4 m/s that keeps the net force on the sample near 4 % of the load and the
+    /// force ratio near 1.5e-3, and a stop judged 0.02 % strain past the peak
+    /// instead of 0.2 %.
     /// At constant speed no single velocity serves the whole grid: 0.5 m/s (the
     /// `ucs` default) is 14 % too strong at k_t = 0.1 k_n, d_crit = 0.01 a_max,
     /// while the long bonds need 370 000 steps to reach 5 % strain. The servo
@@ -165,10 +166,16 @@ impl StudySpec {
     /// are within 2 % of the same servo with its targets and top speed divided
     /// by four and its floor by sixteen, for 1.4-1.7 times the first preset's
     /// steps (docs/paper-study.md, "The halved targets at every corner").
+    /// Since the twenty-fifth session the 4 % is on the net force rather than
+    /// on the platen imbalance, which at the servo's floor measures mostly the
+    /// local damping's drag and held the elastic loading there: 0.87 of the
+    /// steps, every run of the study finishing, and the means at the corners
+    /// within 2 % of the same slower loading (docs/paper-study.md, "The net
+    /// force instead of the platen imbalance").
     pub fn paper_loading() -> crate::params::LoadingParams {
         crate::params::LoadingParams {
             platen_velocity: 4.0,
-            servo_imbalance: 0.04,
+            servo_net_force: 0.04,
             servo_force_ratio: 1.5e-3,
             servo_range: 32.0,
             stop_min_strain_past_peak: 2e-4,
@@ -246,10 +253,24 @@ pub fn packing_params(p: &Params) -> Params {
     q
 }
 
+/// Keys added to the configuration after the first packings were kept, as its
+/// TOML text writes them at their defaults. [`fingerprint`] leaves them out of
+/// the text it hashes, so that a configuration that leaves them at their
+/// defaults keeps the fingerprint it had before they existed: the packings
+/// rockdem ships and those in users' caches keep their names (a packing's
+/// loading settings are always the defaults, [`packing_params`]).
+const LATER_DEFAULTS: &[&str] = &["\nservo_net_force = 0.0\n"];
+
 /// A stable 64-bit fingerprint (FNV-1a) of a configuration's TOML text, in hex.
 pub fn fingerprint(p: &Params) -> String {
+    let mut text = p.to_toml();
+    for line in LATER_DEFAULTS {
+        if let Some(at) = text.find(line) {
+            text.replace_range(at..at + line.len() - 1, "");
+        }
+    }
     let mut h: u64 = 0xcbf29ce484222325;
-    for b in p.to_toml().bytes() {
+    for b in text.bytes() {
         h ^= b as u64;
         h = h.wrapping_mul(0x100000001b3);
     }
@@ -398,40 +419,66 @@ mod tests {
     }
 
     /// The study files of docs/paper-study.md's forty-realization checks: the
-    /// paper preset (`forty-half*.toml`, named when its targets were half the
-    /// first preset's), the first preset, and loadings that differ from the
-    /// preset only as the page says. A change of the preset fails here until
+    /// paper preset (`forty-net.toml`, `twenty-net-07.toml`), the presets
+    /// before it (the second, `forty-half*.toml`, named when its targets were
+    /// half the first preset's, and the first), and loadings that differ from
+    /// them only as the page says. A change of the preset fails here until
     /// the checks are run again.
     #[test]
     fn the_forty_realization_check_ran_the_paper_preset() {
         let paper = StudySpec::paper();
         let l = &paper.base.loading;
-        let (top, imbalance, force_ratio, range) = (
-            l.platen_velocity,
-            l.servo_imbalance,
-            l.servo_force_ratio,
-            l.servo_range,
+        // the loadings, (top speed, platen imbalance target, net force target,
+        // force ratio target, servo range); the divisions by powers of two are
+        // exact, as the files' decimals are
+        let loading = |l: &crate::params::LoadingParams| {
+            (
+                l.platen_velocity,
+                l.servo_imbalance,
+                l.servo_net_force,
+                l.servo_force_ratio,
+                l.servo_range,
+            )
+        };
+        let preset = loading(l);
+        let (top, _, net_force, force_ratio, range) = preset;
+        // the second preset: the same target on the platen imbalance instead
+        let imbalance_2 = net_force;
+        let second = (top, imbalance_2, 0.0, force_ratio, range);
+        // four times slower than it: the targets and top speed / 4, the floor / 16
+        let slower = (
+            top / 4.0,
+            imbalance_2 / 4.0,
+            0.0,
+            force_ratio / 4.0,
+            range * 4.0,
         );
-        // the loadings, (top speed, imbalance target, force ratio target,
-        // servo range); the divisions by powers of two are exact, as the
-        // files' decimals are
-        let preset = (top, imbalance, force_ratio, range);
-        // four times slower: the targets and top speed / 4, the floor / 16
-        let slower = (top / 4.0, imbalance / 4.0, force_ratio / 4.0, range * 4.0);
-        // the first preset: the targets twice the present ones
-        let (imbalance_1, force_ratio_1) = (2.0 * imbalance, 2.0 * force_ratio);
-        let first = (top, imbalance_1, force_ratio_1, range);
+        // the first preset: the second's targets doubled
+        let (imbalance_1, force_ratio_1) = (2.0 * imbalance_2, 2.0 * force_ratio);
+        let first = (top, imbalance_1, 0.0, force_ratio_1, range);
         // (file, loading, d_crit / a_max of its grid, realizations)
         let docs = [
             (
-                include_str!("../../../docs/paper-study/forty-half.toml"),
+                include_str!("../../../docs/paper-study/forty-net.toml"),
                 preset,
                 0.01,
                 40,
             ),
             (
-                include_str!("../../../docs/paper-study/forty-half-07.toml"),
+                include_str!("../../../docs/paper-study/twenty-net-07.toml"),
                 preset,
+                0.07,
+                20,
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-half.toml"),
+                second,
+                0.01,
+                40,
+            ),
+            (
+                include_str!("../../../docs/paper-study/forty-half-07.toml"),
+                second,
                 0.07,
                 40,
             ),
@@ -473,42 +520,42 @@ mod tests {
             ),
             (
                 include_str!("../../../docs/paper-study/forty-speeds4.toml"),
-                (top / 4.0, imbalance_1, force_ratio_1, range),
+                (top / 4.0, imbalance_1, 0.0, force_ratio_1, range),
                 0.01,
                 40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-rate4.toml"),
-                (top / 4.0, imbalance_1 / 4.0, force_ratio_1 / 4.0, range),
+                (
+                    top / 4.0,
+                    imbalance_1 / 4.0,
+                    0.0,
+                    force_ratio_1 / 4.0,
+                    range,
+                ),
                 0.01,
                 40,
             ),
             (
                 include_str!("../../../docs/paper-study/forty-floor.toml"),
-                (top, imbalance_1, force_ratio_1, range * 4.0),
+                (top, imbalance_1, 0.0, force_ratio_1, range * 4.0),
                 0.01,
                 40,
             ),
         ];
-        for (k, (text, loading, dcrit, realizations)) in docs.into_iter().enumerate() {
+        for (k, (text, expected, dcrit, realizations)) in docs.into_iter().enumerate() {
             let s = StudySpec::from_toml(text).unwrap();
             assert_eq!(s.realizations, realizations, "file {k}");
-            let l = &s.base.loading;
-            assert_eq!(
-                (
-                    l.platen_velocity,
-                    l.servo_imbalance,
-                    l.servo_force_ratio,
-                    l.servo_range
-                ),
-                loading,
-                "file {k}"
-            );
+            assert_eq!(loading(&s.base.loading), expected, "file {k}");
             let mut base = s.base.clone();
-            base.loading.platen_velocity = top;
-            base.loading.servo_imbalance = imbalance;
-            base.loading.servo_force_ratio = force_ratio;
-            base.loading.servo_range = range;
+            let b = &mut base.loading;
+            (
+                b.platen_velocity,
+                b.servo_imbalance,
+                b.servo_net_force,
+                b.servo_force_ratio,
+                b.servo_range,
+            ) = preset;
             assert_eq!(
                 base, paper.base,
                 "file {k}: the base is not the paper preset's"

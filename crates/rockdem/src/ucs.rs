@@ -179,6 +179,9 @@ pub struct UcsTest {
     velocity: f64,
     /// The sample's weight, carried by the bottom platen on top of the top's load.
     weight: f64,
+    /// The net vertical force on the sample at the last step, N (formed only
+    /// for the servo's `loading.servo_net_force`, else 0).
+    net_force: f64,
     max_steps: u64,
     stop: Option<StopReason>,
 }
@@ -204,7 +207,8 @@ impl UcsTest {
             max_strain: lp.max_strain,
             smoothing_points: lp.smoothing_points,
         });
-        let servo = lp.servo_imbalance > 0.0 || lp.servo_force_ratio > 0.0;
+        let servo =
+            lp.servo_imbalance > 0.0 || lp.servo_force_ratio > 0.0 || lp.servo_net_force > 0.0;
         let v_min = if servo {
             lp.platen_velocity / lp.servo_range
         } else {
@@ -231,6 +235,7 @@ impl UcsTest {
             servo,
             velocity,
             weight,
+            net_force: 0.0,
             max_steps,
             stop: None,
             prep,
@@ -352,10 +357,21 @@ impl UcsTest {
                 point.bottom_force_n - self.weight,
                 self.weight,
                 point.force_ratio,
+                self.net_force,
             );
             e.wall_mut(WallId::Top).normal_velocity = self.velocity;
         }
-        e.run(lp.record_interval);
+        if lp.servo_net_force > 0.0 && lp.record_interval > 1 {
+            // the net force at the interval's last step, the one its platen
+            // forces are read at: the leapfrog's velocities straddle it, so the
+            // change of momentum over that step is dt times the force
+            e.run(lp.record_interval - 1);
+            let before = e.particles.momentum_y();
+            e.run(1);
+            self.net_force = (e.particles.momentum_y() - before) / e.config.dt;
+        } else {
+            e.run(lp.record_interval);
+        }
         check_health(e, Stage::Load, e.step - self.start_step)?;
         Ok(None)
     }
@@ -449,6 +465,12 @@ pub fn run_ucs(p: &Params, sample: Sample, obs: &mut dyn Observer) -> Result<Ucs
 ///   the weight (at the start both platens carry nothing).
 /// - the force ratio, mean unbalanced over mean contact force: it also sees what
 ///   the platens do not, sideways motion and the local bursts of breaking bonds.
+/// - the net force on the sample, `net_force` (N), the change of its momentum
+///   over the last step, relative to the same load. The platen imbalance also
+///   holds what the local damping carries: each disc's `-gamma |F| sign(v)`
+///   points up while the sample is squeezed down, so the bottom platen carries
+///   less than the top one plus the weight at any speed (docs/performance.md,
+///   "Twenty-fifth session"); the net force is what accelerates the sample.
 ///
 /// Each measure asks for the speed to be scaled by `sqrt(target / measure)`; the
 /// stricter one wins, by at most 0.5x or 1.25x per interval, within the servo range.
@@ -459,6 +481,7 @@ pub fn servo_velocity(
     bottom_net: f64,
     weight: f64,
     force_ratio: f64,
+    net_force: f64,
 ) -> f64 {
     let ask = |target: f64, measure: f64| {
         if target <= 0.0 {
@@ -476,6 +499,7 @@ pub fn servo_velocity(
     let imbalance = (top - bottom_net).abs() / load;
     let factor = ask(lp.servo_imbalance, imbalance)
         .min(ask(lp.servo_force_ratio, force_ratio))
+        .min(ask(lp.servo_net_force, net_force.abs() / load))
         .clamp(0.5, 1.25);
     (velocity * factor).clamp(lp.platen_velocity / lp.servo_range, lp.platen_velocity)
 }
@@ -504,13 +528,13 @@ mod tests {
     fn the_servo_slows_down_by_the_square_root_of_the_excess_imbalance() {
         let lp = servo(0.04);
         // imbalance 160 / 1000 = 0.16: factor sqrt(0.04 / 0.16) = 0.5
-        let v = servo_velocity(&lp, 0.5, 1000.0, 840.0, 10.0, 0.0);
+        let v = servo_velocity(&lp, 0.5, 1000.0, 840.0, 10.0, 0.0, 0.0);
         assert!((v - 0.25).abs() < 1e-12, "{v}");
         // a smaller excess: imbalance 0.05 -> factor sqrt(0.8)
-        let v = servo_velocity(&lp, 0.5, 1000.0, 950.0, 10.0, 0.0);
+        let v = servo_velocity(&lp, 0.5, 1000.0, 950.0, 10.0, 0.0, 0.0);
         assert!((v - 0.5 * 0.8f64.sqrt()).abs() < 1e-12, "{v}");
         // the same imbalance with the bottom carrying more: symmetric
-        let v = servo_velocity(&lp, 0.5, 950.0, 1000.0, 10.0, 0.0);
+        let v = servo_velocity(&lp, 0.5, 950.0, 1000.0, 10.0, 0.0, 0.0);
         assert!((v - 0.5 * 0.8f64.sqrt()).abs() < 1e-12, "{v}");
     }
 
@@ -518,12 +542,18 @@ mod tests {
     fn the_servo_changes_speed_by_bounded_steps_within_its_range() {
         let lp = servo(0.01);
         // far too much imbalance: at most 0.5x per interval, never below v/100
-        assert!((servo_velocity(&lp, 0.5, 1000.0, 0.0, 10.0, 0.0) - 0.25).abs() < 1e-12);
+        assert!((servo_velocity(&lp, 0.5, 1000.0, 0.0, 10.0, 0.0, 0.0) - 0.25).abs() < 1e-12);
         let floor = lp.platen_velocity / lp.servo_range;
-        assert_eq!(servo_velocity(&lp, floor, 1000.0, 0.0, 10.0, 0.0), floor);
+        assert_eq!(
+            servo_velocity(&lp, floor, 1000.0, 0.0, 10.0, 0.0, 0.0),
+            floor
+        );
         // balanced: at most 1.25x, never above platen_velocity
-        assert!((servo_velocity(&lp, 0.5, 1000.0, 1000.0, 10.0, 0.0) - 0.625).abs() < 1e-12);
-        assert_eq!(servo_velocity(&lp, 0.9, 1000.0, 1000.0, 10.0, 0.0), 1.0);
+        assert!((servo_velocity(&lp, 0.5, 1000.0, 1000.0, 10.0, 0.0, 0.0) - 0.625).abs() < 1e-12);
+        assert_eq!(
+            servo_velocity(&lp, 0.9, 1000.0, 1000.0, 10.0, 0.0, 0.0),
+            1.0
+        );
     }
 
     #[test]
@@ -533,35 +563,59 @@ mod tests {
             ..servo(0.04)
         };
         // imbalance 0.05 asks for sqrt(0.8); force ratio 1.6e-3 asks for sqrt(1/1.6)
-        let v = servo_velocity(&lp, 0.5, 1000.0, 950.0, 10.0, 1.6e-3);
+        let v = servo_velocity(&lp, 0.5, 1000.0, 950.0, 10.0, 1.6e-3, 0.0);
         assert!((v - 0.5 * (1.0f64 / 1.6).sqrt()).abs() < 1e-12, "{v}");
         // a calm force ratio leaves the imbalance in charge
-        let v = servo_velocity(&lp, 0.5, 1000.0, 950.0, 10.0, 1e-3);
+        let v = servo_velocity(&lp, 0.5, 1000.0, 950.0, 10.0, 1e-3, 0.0);
         assert!((v - 0.5 * 0.8f64.sqrt()).abs() < 1e-12, "{v}");
         // the force ratio alone, with the imbalance measure switched off
         let lp = LoadingParams {
             servo_imbalance: 0.0,
             ..lp
         };
-        let v = servo_velocity(&lp, 0.5, 1000.0, 0.0, 10.0, 4e-3);
+        let v = servo_velocity(&lp, 0.5, 1000.0, 0.0, 10.0, 4e-3, 0.0);
         assert!((v - 0.25).abs() < 1e-12, "{v}");
         // and the floor follows servo_range
         let lp = LoadingParams {
             servo_range: 4.0,
             ..lp
         };
-        assert_eq!(servo_velocity(&lp, 0.25, 1000.0, 0.0, 10.0, 1.0), 0.25);
+        assert_eq!(servo_velocity(&lp, 0.25, 1000.0, 0.0, 10.0, 1.0, 0.0), 0.25);
+    }
+
+    #[test]
+    fn the_net_force_slows_the_servo_whatever_the_platens_disagree_by() {
+        let lp = LoadingParams {
+            platen_velocity: 1.0,
+            servo_net_force: 0.04,
+            ..LoadingParams::default()
+        };
+        // platens 16 % apart (the damping's drag) but no net force: speed up
+        let v = servo_velocity(&lp, 0.5, 1000.0, 840.0, 10.0, 0.0, 0.0);
+        assert!((v - 0.625).abs() < 1e-12, "{v}");
+        // a net force of 16 % of the load, either way: factor sqrt(0.04 / 0.16)
+        for net in [160.0, -160.0] {
+            let v = servo_velocity(&lp, 0.5, 1000.0, 1000.0, 10.0, 0.0, net);
+            assert!((v - 0.25).abs() < 1e-12, "{v}");
+        }
+        // with the platen imbalance also on, the stricter of the two
+        let both = LoadingParams {
+            servo_imbalance: 0.04,
+            ..lp
+        };
+        let v = servo_velocity(&both, 0.5, 1000.0, 950.0, 10.0, 0.0, 160.0);
+        assert!((v - 0.25).abs() < 1e-12, "{v}");
     }
 
     #[test]
     fn at_the_start_the_load_is_floored_at_one_percent_of_the_weight() {
         let lp = servo(0.01);
         // nothing on either platen yet: balanced, speed up
-        assert!((servo_velocity(&lp, 0.5, 0.0, 0.0, 1e6, 0.0) - 0.625).abs() < 1e-12);
+        assert!((servo_velocity(&lp, 0.5, 0.0, 0.0, 1e6, 0.0, 0.0) - 0.625).abs() < 1e-12);
         // a top load of 0.5 % of the weight not yet seen below: imbalance 0.5
         // against the floor (1 % of the weight), so slow down by the most
-        assert!((servo_velocity(&lp, 0.5, 5e3, 0.0, 1e6, 0.0) - 0.25).abs() < 1e-12);
+        assert!((servo_velocity(&lp, 0.5, 5e3, 0.0, 1e6, 0.0, 0.0) - 0.25).abs() < 1e-12);
         // no gravity, no load: no division by zero
-        assert!(servo_velocity(&lp, 0.5, 0.0, 0.0, 0.0, 0.0).is_finite());
+        assert!(servo_velocity(&lp, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0).is_finite());
     }
 }

@@ -491,3 +491,67 @@ fn friction_step_marks_the_first_unbonded_overlap_and_intact_bonds_never_set_it(
     assert!(e.contacts.bonded[0], "the bond holds");
     assert_eq!(e.friction_step, None);
 }
+
+/// The net force the servo reads (`loading.servo_net_force`) is the change of
+/// the sample's momentum over one step, divided by dt: Newton's second law for
+/// the whole sample. Without damping it is what the platens and gravity put
+/// on the sample, to rounding; with local damping each disc's `-gamma |F|
+/// sign(v)` points up while the platen squeezes the sample down, so the
+/// platens' balance holds that drag as well and the net force does not.
+#[test]
+fn the_net_force_is_the_change_of_momentum_and_leaves_out_the_damping_drag() {
+    let balances = |model: DampingModel| {
+        let mut p = Params::default();
+        p.sample.kind = SampleKind::Triangular;
+        p.sample.columns = 20;
+        p.sample.rows = 20;
+        p.contact.kn_tension = p.contact.kn_compression;
+        p.damping.model = model;
+        p.damping.gamma = 0.7;
+        let discs = rockdem::sample::triangular(&p);
+        let mut e = Engine::new(
+            Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
+            rockdem::sample::test_config(&p),
+        );
+        e.bond_all();
+        let (_, y_hi) = e.particles.y_extent();
+        e.set_wall(WallId::Bottom, 0.0);
+        e.set_wall(WallId::Top, y_hi);
+        let weight: f64 = e.particles.mass.iter().sum::<f64>() * e.config.g;
+        // settle under gravity, bring the platen onto the sample, then squeeze
+        // at a constant speed
+        e.run(20_000);
+        let (_, y_top) = e.particles.y_extent();
+        e.set_wall(WallId::Top, y_top - 1e-3);
+        e.wall_mut(WallId::Top).normal_velocity = 1.0;
+        e.run(2_000);
+        let mut out = Vec::new();
+        for _ in 0..40 {
+            e.run(99);
+            let before = e.particles.momentum_y();
+            e.run(1);
+            let net = (e.particles.momentum_y() - before) / e.config.dt;
+            // what the walls and gravity put on the sample
+            let walls = -e.wall(WallId::Top).fy - e.wall(WallId::Bottom).fy - weight;
+            out.push((net, walls, e.wall(WallId::Top).fy));
+        }
+        out
+    };
+    for (net, walls, top) in balances(DampingModel::None) {
+        assert!(top > 0.0, "the platen is loaded");
+        assert!(
+            (net - walls).abs() <= 1e-6 * top,
+            "undamped: net {net:e} against the walls' {walls:e}"
+        );
+    }
+    let damped = balances(DampingModel::Local);
+    let mean = |f: &dyn Fn(&(f64, f64, f64)) -> f64| damped.iter().map(f).sum::<f64>() / 40.0;
+    let (net, walls, top) = (mean(&|b| b.0.abs()), mean(&|b| b.1), mean(&|b| b.2));
+    // the bottom carries less than the top and the weight: the drag holds up
+    // the rest
+    assert!(-walls > 0.01 * top, "drag {walls:e} of the load {top:e}");
+    assert!(
+        net < -0.5 * walls,
+        "net {net:e} against the platens' balance {walls:e}"
+    );
+}
