@@ -168,8 +168,8 @@ impl StudySpec {
     /// steps (docs/paper-study.md, "The halved targets at every corner").
     /// Since the twenty-fifth session the 4 % is on the net force rather than
     /// on the platen imbalance, which at the servo's floor measures mostly the
-    /// local damping's drag and held the elastic loading there: 0.87 of the
-    /// steps, every run of the study finishing, and the means at the corners
+    /// local damping's drag and held the elastic loading there: 0.88 of the
+    /// study's computed steps, every run finishing, and the means at the corners
     /// within 2 % of the same slower loading (docs/paper-study.md, "The net
     /// force instead of the platen imbalance").
     pub fn paper_loading() -> crate::params::LoadingParams {
