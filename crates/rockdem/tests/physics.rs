@@ -298,6 +298,21 @@ fn a_contact_dashpot_gives_the_restitution_of_a_damped_oscillator() {
     }
 }
 
+/// The triangular lattice of `p`, every touching pair bonded, on the bottom
+/// platen with the top platen at its highest point.
+fn bonded_lattice_between_platens(p: &Params) -> Engine {
+    let discs = rockdem::sample::triangular(p);
+    let mut e = Engine::new(
+        Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
+        rockdem::sample::test_config(p),
+    );
+    e.bond_all();
+    let (_, y_hi) = e.particles.y_extent();
+    e.set_wall(WallId::Bottom, 0.0);
+    e.set_wall(WallId::Top, y_hi);
+    e
+}
+
 /// Static modulus of a bonded triangular lattice: compress it by `strain` between
 /// frictionless platens (no gravity), let it come to rest, and measure.
 /// Returns (E from platen force over sample width, E from the paper's stress, nu),
@@ -314,16 +329,9 @@ fn lattice_moduli(kt_ratio: f64, rotation: bool) -> (f64, f64, f64) {
     p.gravity.g = 0.0;
     p.damping.model = DampingModel::Local;
     p.damping.gamma = 0.7;
-    let discs = rockdem::sample::triangular(&p);
     let a = p.sample.radius_max;
-    let mut e = Engine::new(
-        Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
-        rockdem::sample::test_config(&p),
-    );
-    e.bond_all();
+    let mut e = bonded_lattice_between_platens(&p);
     let (_, y_hi) = e.particles.y_extent();
-    e.set_wall(WallId::Bottom, 0.0);
-    e.set_wall(WallId::Top, y_hi);
     let x0 = e.particles.x.clone();
     let y0 = e.particles.y.clone();
     let width = 2.0 * a * p.sample.columns as f64;
@@ -508,15 +516,7 @@ fn the_net_force_is_the_change_of_momentum_and_leaves_out_the_damping_drag() {
         p.contact.kn_tension = p.contact.kn_compression;
         p.damping.model = model;
         p.damping.gamma = 0.7;
-        let discs = rockdem::sample::triangular(&p);
-        let mut e = Engine::new(
-            Particles::from_discs(&discs, p.sample.density, p.sample.thickness),
-            rockdem::sample::test_config(&p),
-        );
-        e.bond_all();
-        let (_, y_hi) = e.particles.y_extent();
-        e.set_wall(WallId::Bottom, 0.0);
-        e.set_wall(WallId::Top, y_hi);
+        let mut e = bonded_lattice_between_platens(&p);
         let weight: f64 = e.particles.mass.iter().sum::<f64>() * e.config.g;
         // settle under gravity, bring the platen onto the sample, then squeeze
         // at a constant speed
