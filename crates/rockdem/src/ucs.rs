@@ -361,11 +361,13 @@ impl UcsTest {
             );
             e.wall_mut(WallId::Top).normal_velocity = self.velocity;
         }
-        if lp.servo_net_force > 0.0 && lp.record_interval > 1 {
+        if lp.servo_net_force > 0.0 {
             // the net force at the interval's last step, the one its platen
             // forces are read at: the leapfrog's velocities straddle it, so the
             // change of momentum over that step is dt times the force
-            e.run(lp.record_interval - 1);
+            if lp.record_interval > 1 {
+                e.run(lp.record_interval - 1);
+            }
             let before = e.particles.momentum_y();
             e.run(1);
             self.net_force = (e.particles.momentum_y() - before) / e.config.dt;
