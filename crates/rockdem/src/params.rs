@@ -229,14 +229,15 @@ pub struct LoadingParams {
     pub stop_min_strain_past_peak: f64,
     pub max_strain: f64,
     pub smoothing_points: usize,
-    /// 0: the platen moves at `platen_velocity` throughout. Above 0: the platen's
-    /// speed is servo-controlled to keep the relative force imbalance of the
+    /// 0: not used; with `servo_force_ratio` and `servo_net_force` also 0 the
+    /// platen moves at `platen_velocity` throughout. Above 0: the platen's
+    /// speed is servo-controlled to keep the relative platen imbalance of the
     /// sample (see `ucs.rs`) near this value, between `platen_velocity /
     /// servo_range` and `platen_velocity`.
     pub servo_imbalance: f64,
     /// 0: not used. Above 0: the servo also keeps the sample's force ratio (mean
-    /// unbalanced over mean contact force) near this value; with both set, the
-    /// stricter of the two sets the speed.
+    /// unbalanced over mean contact force) near this value; with several
+    /// targets set, the strictest sets the speed.
     pub servo_force_ratio: f64,
     /// The servo's speed stays between `platen_velocity / servo_range` and
     /// `platen_velocity`; it starts at the lower end.
@@ -495,7 +496,7 @@ pub const FIELDS: &[Field] = &[
     Field { path: "loading.stop_min_strain_past_peak", unit: "-", doc: "...but only at least this strain beyond the peak", range: Range::NonNegative },
     Field { path: "loading.max_strain", unit: "-", doc: "stop at this strain in any case", range: Range::OpenClosed(0.0, 0.9) },
     Field { path: "loading.smoothing_points", unit: "-", doc: "points of the trailing moving average the stop rule judges", range: Range::IntClosed(1, 10_000) },
-    Field { path: "loading.servo_imbalance", unit: "-", doc: "0: constant platen speed; above 0: the speed (at most platen_velocity) is servo-controlled to keep |F_top - F_bottom + W| / F_top near this value", range: Range::Closed(0.0, 1.0) },
+    Field { path: "loading.servo_imbalance", unit: "-", doc: "0: not used (with servo_force_ratio and servo_net_force also 0 the platen moves at the constant platen_velocity); above 0: the speed (at most platen_velocity) is servo-controlled to keep the platen imbalance |F_top - F_bottom + W| / F_top near this value", range: Range::Closed(0.0, 1.0) },
     Field { path: "loading.servo_force_ratio", unit: "-", doc: "0: not used; above 0: the servo also keeps the force ratio (mean unbalanced / mean contact force) near this value, the stricter measure setting the speed", range: Range::Closed(0.0, 1.0) },
     Field { path: "loading.servo_net_force", unit: "-", doc: "0: not used; above 0: the servo also keeps the net force on the sample (the rate of change of its momentum, what accelerates it) near this fraction of the load, the stricter measure setting the speed", range: Range::Closed(0.0, 1.0) },
     Field { path: "loading.servo_range", unit: "-", doc: "the servo's speed stays between platen_velocity / servo_range (where it starts) and platen_velocity", range: Range::Closed(1.0, 1.0e6) },
