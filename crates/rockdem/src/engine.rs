@@ -522,8 +522,22 @@ impl Engine {
     /// [`Engine::stats`] are those of the last step (the steps before it do not
     /// form them).
     pub fn run(&mut self, n: u64) -> u64 {
+        self.run_then(n, |_| {})
+    }
+
+    /// [`Engine::run`], calling `before_last` with the state just before the
+    /// last of the `n` steps (if the run gets that far): what a step changes
+    /// can then be read without ending a run there, which would make the step
+    /// before it a measured one too.
+    pub fn run_then(&mut self, n: u64, before_last: impl FnOnce(&Engine)) -> u64 {
         let start = self.step;
+        let mut before_last = Some(before_last);
         for k in 0..n {
+            if k + 1 == n {
+                if let Some(f) = before_last.take() {
+                    f(self);
+                }
+            }
             self.advance(k + 1 == n, k == 0);
             if self.fault.is_some() {
                 break;

@@ -365,11 +365,8 @@ impl UcsTest {
             // the net force at the interval's last step, the one its platen
             // forces are read at: the leapfrog's velocities straddle it, so the
             // change of momentum over that step is dt times the force
-            if lp.record_interval > 1 {
-                e.run(lp.record_interval - 1);
-            }
-            let before = e.particles.momentum_y();
-            e.run(1);
+            let mut before = 0.0;
+            e.run_then(lp.record_interval, |e| before = e.particles.momentum_y());
             self.net_force = (e.particles.momentum_y() - before) / e.config.dt;
         } else {
             e.run(lp.record_interval);

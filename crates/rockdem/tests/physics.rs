@@ -527,9 +527,9 @@ fn the_net_force_is_the_change_of_momentum_and_leaves_out_the_damping_drag() {
         e.run(2_000);
         let mut out = Vec::new();
         for _ in 0..40 {
-            e.run(99);
-            let before = e.particles.momentum_y();
-            e.run(1);
+            // as the servo reads it: the momentum just before a run's last step
+            let mut before = 0.0;
+            e.run_then(100, |e| before = e.particles.momentum_y());
             let net = (e.particles.momentum_y() - before) / e.config.dt;
             // what the walls and gravity put on the sample
             let walls = -e.wall(WallId::Top).fy - e.wall(WallId::Bottom).fy - weight;
