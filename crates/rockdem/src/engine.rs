@@ -528,7 +528,9 @@ impl Engine {
     /// [`Engine::run`], calling `before_last` with the state just before the
     /// last of the `n` steps (if the run gets that far): what a step changes
     /// can then be read without ending a run there, which would make the step
-    /// before it a measured one too.
+    /// before it a measured one too. Only the state is meant: what a measured
+    /// step alone writes (the disc totals `Particles::force`, the pair forces,
+    /// the force ratio) is not of that step but of an earlier one, or zero.
     pub fn run_then(&mut self, n: u64, before_last: impl FnOnce(&Engine)) -> u64 {
         let start = self.step;
         let mut before_last = Some(before_last);
@@ -967,12 +969,122 @@ fn split_blocks<'a>(
         .collect()
 }
 
+/// The disc force sums of the block a thread works on, on the steps whose forces
+/// no one reads after them ([`contact_block`]), and whether they are all zero.
+struct ForceScratch {
+    sums: Vec<[f64; 2]>,
+    zero: bool,
+}
+
+thread_local! {
+    static FORCE_SCRATCH: std::cell::RefCell<ForceScratch> =
+        const { std::cell::RefCell::new(ForceScratch { sums: Vec::new(), zero: true }) };
+}
+
+/// The contact law over one block's pairs and the motion of its discs
+/// ([`contact_block_in`]). The disc force sums are the particles' own array
+/// (`Particles::force`) on a measured step, whose totals are read after it; on
+/// the other steps they go to a scratch array of the thread's, reused block
+/// after block, which stays in its caches: at a million discs the particles'
+/// array (16 MB) went to memory and back every step, for sums that the
+/// block's own mover reads a few thousand pairs later. The deferred chunks,
+/// which [`Engine::move_deferred`] moves after every block is done, take their
+/// sums into the particles' array at the block's end. The same additions in the
+/// same order into sums that start at +0 either way: the same bits.
+///
+/// On those steps the particle pass leaves each disc's sums at +0 once it has
+/// read them (it stores the total force only on a measured step), so the
+/// scratch is zero again when the block is done and the next block needs no
+/// memset; the deferred chunks' part is cleared after it is copied. A block
+/// cut short by a panic leaves it marked, and the next one clears it whole.
+fn contact_block<const MEASURE: bool>(
+    cfg: &EngineConfig,
+    kin: &Kinematics,
+    lanes: usize,
+    mover: &Mover,
+    b: Block,
+) -> ContactSums {
+    if MEASURE {
+        // as one run of floats: a memset, not a loop of 16-byte stores
+        b.out.force.as_flattened_mut().fill(0.0);
+        return contact_block_in::<MEASURE>(cfg, kin, lanes, mover, b);
+    }
+    FORCE_SCRATCH.with(|scratch| {
+        let ForceScratch {
+            sums: scratch,
+            zero,
+        } = &mut *scratch.borrow_mut();
+        let Block {
+            first_pair,
+            i,
+            j,
+            bonded,
+            xi,
+            fx,
+            fy,
+            out,
+            own,
+        } = b;
+        let Accumulator {
+            first_disc,
+            force,
+            torque,
+            cross,
+            breaks,
+            stamp,
+        } = out;
+        let n = force.len();
+        if scratch.len() < n {
+            scratch.resize(n, [0.0; 2]);
+        }
+        if !*zero {
+            scratch.as_flattened_mut().fill(0.0);
+        }
+        *zero = false;
+        let (first_chunk, deferred) = (own.first, own.deferred);
+        let sums = contact_block_in::<MEASURE>(
+            cfg,
+            kin,
+            lanes,
+            mover,
+            Block {
+                first_pair,
+                i,
+                j,
+                bonded,
+                xi,
+                fx,
+                fy,
+                out: Accumulator {
+                    first_disc,
+                    force: &mut scratch[..n],
+                    torque,
+                    cross,
+                    breaks,
+                    stamp,
+                },
+                own,
+            },
+        );
+        for (q, _) in deferred.iter().enumerate().filter(|(_, &d)| d) {
+            let lo = ((first_chunk + q) * CHUNK).max(first_disc) - first_disc;
+            let hi = ((first_chunk + q + 1) * CHUNK - first_disc).min(n);
+            if lo < hi {
+                force[lo..hi].copy_from_slice(&scratch[lo..hi]);
+                scratch[lo..hi].as_flattened_mut().fill(0.0);
+            }
+        }
+        *zero = true;
+        sums
+    })
+}
+
 /// The contact law over one block's pairs, in chunks of [`CHUNK`] pairs whose sums
 /// are combined in order, and the motion of the block's discs. The block's disc
 /// sums start from zero and take every pair's force in pair order; the force of
 /// a cross pair on its j goes to the next cross slot. After each chunk of pairs
 /// the block moves the chunks of its discs that no pair left reads.
-fn contact_block<const MEASURE: bool>(
+fn contact_block_in<const MEASURE: bool>(
     cfg: &EngineConfig,
     kin: &Kinematics,
     lanes: usize,
@@ -982,8 +1094,6 @@ fn contact_block<const MEASURE: bool>(
     let mut out = b.out;
     let mut own = b.own;
     let block_end = out.first_disc + out.force.len();
-    // as one run of floats: a memset, not a loop of 16-byte stores
-    out.force.as_flattened_mut().fill(0.0);
     // without rotation no torque is formed or read: it stays 0
     if cfg.rotation {
         out.torque.fill(0.0);
@@ -1785,7 +1895,9 @@ fn particle_chunk<const MEASURE: bool, const ROTATION: bool, const DAMPING: u8>(
             }
             let m = mass[k];
             f_y -= m * cfg.g;
-            force[k] = [f_x, f_y];
+            // the total force where it is read, after a measured step; else the
+            // sums left at +0 for the next step (see `contact_block`)
+            force[k] = if MEASURE { [f_x, f_y] } else { [0.0; 2] };
             if ROTATION {
                 torque[k] = tq;
             }

@@ -169,7 +169,10 @@ pub(crate) unsafe fn local_damped(
         let force = c.force.as_mut_ptr().add(at).cast::<f64>();
         let (f_x, f_y) = load_xy_pairs(force);
         let f_y = _mm512_sub_pd(f_y, _mm512_mul_pd(m, g));
-        store_xy_pairs(force, f_x, f_y);
+        // the sums left at +0 for the next step: this pass never runs on a
+        // measured step, whose totals alone are read (`engine::contact_block`)
+        _mm512_storeu_pd(force, zero);
+        _mm512_storeu_pd(force.add(LANES), zero);
         let mut vx = _mm512_loadu_pd(c.vx.as_ptr().add(at));
         let mut vy = _mm512_loadu_pd(c.vy.as_ptr().add(at));
         // -gamma |F| sign(v), sign(v) in {1, -1, 0} (0 for a NaN, as `sign`)

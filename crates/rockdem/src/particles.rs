@@ -10,7 +10,9 @@ pub struct Disc {
 
 /// All particles, one flat array per quantity (SI units). Velocities are at the
 /// half step (leapfrog), forces are the unbalanced forces of the last step
-/// (contacts + walls + gravity, without damping).
+/// (contacts + walls + gravity, without damping) of an `Engine::run` or
+/// `Engine::step`, which is a measured one: the steps before it do not keep
+/// `force` (their sums go to a scratch array of the thread's).
 #[derive(Debug, Clone, Default)]
 pub struct Particles {
     pub x: Vec<f64>,
