@@ -674,8 +674,16 @@ impl Engine {
             let work = |b: Block| contact_block::<MEASURE>(cfg, &kin, lanes, &mover, b);
             self.contact_sums.clear();
             if blocks.len() > 1 && rayon::current_num_threads() > 1 {
+                // Each block a job of its own. Left to itself rayon cuts the
+                // 64 blocks of a million discs into a few runs that each thread
+                // works through without a pause at which the other could take
+                // some: a thread done early waited for the other's last run, 3.5 %
+                // of the two threads' time in this pass (the blocks' own times
+                // over twice the pass's); one block at a time, 0.97–0.98 of the
+                // step's time, alternating per 20 steps with the default.
                 blocks
                     .into_par_iter()
+                    .with_max_len(1)
                     .map(work)
                     .collect_into_vec(&mut self.contact_sums);
             } else {
@@ -750,6 +758,9 @@ impl Engine {
                 .zip(springs.into_par_iter())
                 .zip(self.particle_sums.par_iter_mut())
                 .enumerate()
+                // one deferred chunk in eight at a million discs: runs of 16
+                // chunks share them out evenly (as for the blocks above)
+                .with_max_len(16)
                 .for_each(work);
         } else {
             pp.x.chunks_mut(CHUNK)
