@@ -1013,7 +1013,7 @@ fn contact_block<const MEASURE: bool>(
     kin: &Kinematics,
     lanes: usize,
     mover: &Mover,
-    b: Block,
+    mut b: Block,
 ) -> ContactSums {
     if MEASURE {
         // as one run of floats: a memset, not a loop of 16-byte stores
@@ -1025,25 +1025,8 @@ fn contact_block<const MEASURE: bool>(
             sums: scratch,
             zero,
         } = &mut *scratch.borrow_mut();
-        let Block {
-            first_pair,
-            i,
-            j,
-            bonded,
-            xi,
-            fx,
-            fy,
-            out,
-            own,
-        } = b;
-        let Accumulator {
-            first_disc,
-            force,
-            torque,
-            cross,
-            breaks,
-            stamp,
-        } = out;
+        // the particles' sums of the block, for the deferred chunks only
+        let force = std::mem::take(&mut b.out.force);
         let n = force.len();
         if scratch.len() < n {
             scratch.resize(n, [0.0; 2]);
@@ -1052,31 +1035,11 @@ fn contact_block<const MEASURE: bool>(
             scratch.as_flattened_mut().fill(0.0);
         }
         *zero = false;
-        let (first_chunk, deferred) = (own.first, own.deferred);
-        let sums = contact_block_in::<MEASURE>(
-            cfg,
-            kin,
-            lanes,
-            mover,
-            Block {
-                first_pair,
-                i,
-                j,
-                bonded,
-                xi,
-                fx,
-                fy,
-                out: Accumulator {
-                    first_disc,
-                    force: &mut scratch[..n],
-                    torque,
-                    cross,
-                    breaks,
-                    stamp,
-                },
-                own,
-            },
-        );
+        let (first_disc, first_chunk, deferred) = (b.out.first_disc, b.own.first, b.own.deferred);
+        // the block for as long as the scratch is borrowed
+        let mut b: Block = b;
+        b.out.force = &mut scratch[..n];
+        let sums = contact_block_in::<MEASURE>(cfg, kin, lanes, mover, b);
         for (q, _) in deferred.iter().enumerate().filter(|(_, &d)| d) {
             let lo = ((first_chunk + q) * CHUNK).max(first_disc) - first_disc;
             let hi = ((first_chunk + q + 1) * CHUNK - first_disc).min(n);
